@@ -1,0 +1,36 @@
+"""``python -m tracepolicy.data <command> key=value ...``: generate, label, contact-sheet.
+
+Each command lives in its own module with a ``main(argv)``; imports are lazy so ``--help`` is instant.
+"""
+
+import importlib
+import sys
+
+COMMANDS = {
+    "generate": ("tracepolicy.data.generate", "make demonstrations with the scripted experts"),
+    "label": ("tracepolicy.data.labels", "write ground-truth trace labels for demo files"),
+    "contact-sheet": (
+        "tracepolicy.data.contact_sheet",
+        "draw first frames with their traces into a PNG",
+    ),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        lines = [f"  {name:14s} {help_}" for name, (_, help_) in COMMANDS.items()]
+        print(
+            "usage: python -m tracepolicy.data <command> key=value ...\n\ncommands:\n"
+            + "\n".join(lines)
+        )
+        if argv and argv[0] not in ("-h", "--help"):
+            print(f"\nunknown command {argv[0]!r}", file=sys.stderr)
+            return 2
+        return 0
+    module = importlib.import_module(COMMANDS[argv[0]][0])
+    return module.main(argv[1:]) or 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
