@@ -1,0 +1,24 @@
+# @package _global_
+# A full libero_goal run on 2 CPU cores in under 90 minutes that still learns the tasks:
+# 64x64 two cameras, a narrow ResNet-18-shaped encoder, UNet 64/128/256 (benchmarks/bench_policy.py).
+preset_name: cpu
+policy:
+  image_size: 64
+  down_dims: [64, 128, 256]
+  n_groups: 8
+  diffusion_step_embed_dim: 64
+  encoder_widths: [16, 32, 64, 128]
+  spatial_softmax_keypoints: 32
+  encoder_feature_dim: 64
+  condition_dim: 64
+data:
+  render_resolution: 64   # render the demos at the policy resolution: 4x cheaper, fits in RAM
+batch_size: 64
+steps: 12000
+log_every: 100
+save_every: 2000
+keep_checkpoints: 3
+num_threads: 2
+optim:
+  lr: 3.0e-4
+  warmup_steps: 500

@@ -1,0 +1,89 @@
+"""The compare table, JSON and chart from two small result files; episode-identity checks."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from tracepolicy.eval.compare import compare_runs, markdown, write_comparison
+from tracepolicy.eval.records import EpisodeLog, EpisodeRecord
+from tracepolicy.eval.report import write_reports
+
+
+def _write_run(folder, label, successes_by_task, suite="libero_goal", seed_offset=0, digest="abc"):
+    log = EpisodeLog(folder / "episodes.jsonl")
+    for task_id, wins in successes_by_task.items():
+        for k, win in enumerate(wins):
+            log.append(
+                EpisodeRecord(
+                    suite=suite, task_id=task_id, task_name=f"task_{task_id}", init_state_id=k,
+                    seed=1000 * task_id + k + seed_offset, success=bool(win), length=120 if win else 300,
+                    limit=300, start_state_sha1=f"{digest}{task_id}{k}",
+                )
+            )
+    run = {
+        "policy": {"trace_mode": "none"}, "planner": None, "checkpoint": None, "label": label, "extra": {},
+        "settings": {"limit": 300, "seed": 0, "num_envs": 1, "render_profile": "libero", "requery_every": None},
+    }
+    write_reports(folder, run, log.records())
+    return folder
+
+
+@pytest.fixture
+def two_runs(tmp_path):
+    dp = _write_run(tmp_path / "dp", "DP", {0: [1, 0, 0, 0, 0, 1, 0, 0, 1, 0], 1: [1] * 8 + [0, 0]})
+    tr = _write_run(tmp_path / "trace", "DP+trace", {0: [1] * 8 + [0, 0], 1: [1] * 10})
+    return dp, tr
+
+
+def test_compare_table_from_two_result_files(two_runs, tmp_path):
+    result = write_comparison(list(two_runs), tmp_path / "cmp")
+    assert result["labels"] == ["DP", "DP+trace"]
+    assert result["identical_episodes"]["identical"]
+    t0 = result["tasks"][0]["arms"]
+    assert t0["DP"]["successes"] == 3 and t0["DP+trace"]["successes"] == 8
+    assert t0["DP+trace"]["ci95"] == pytest.approx([0.490, 0.943], abs=5e-4)
+    suite = result["suites"]["libero_goal"]
+    assert suite["DP"]["success_rate"] == pytest.approx(11 / 20)
+    assert suite["DP+trace"]["success_rate"] == pytest.approx(18 / 20)
+    md = (tmp_path / "cmp" / "compare.md").read_text()
+    assert "All arms ran the identical 20 episodes (same init states, seeds and start states)" in md
+    # Paper-style suite row and the per-task delta.
+    assert "| DP | 55.0 | 55.0 |" in md and "| DP+trace | 90.0 | 90.0 |" in md
+    assert "| libero_goal | 0: task_0 | 30.0 [11, 60] | 80.0 [49, 94] | +50.0 |" in md
+    assert "| DP (paper) | 64.3 | 64.4 |" in md
+    saved = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert saved["suites"] == json.loads(json.dumps(result["suites"]))
+    png = np.asarray(Image.open(tmp_path / "cmp" / "compare.png"))
+    assert png.ndim == 3 and png.shape[0] > 100 and png.std() > 0
+
+
+def test_compare_flags_runs_on_different_episodes(tmp_path):
+    dp = _write_run(tmp_path / "dp", "DP", {0: [1, 0, 1]})
+    other_seed = _write_run(tmp_path / "s", "seeded", {0: [1, 1, 1]}, seed_offset=7)
+    other_state = _write_run(tmp_path / "st", "state", {0: [1, 1, 1]}, digest="xyz")
+    fewer = _write_run(tmp_path / "f", "fewer", {0: [1, 1]})
+    for run, what in [(other_seed, "seed"), (other_state, "start state"), (fewer, "lacks 1 episodes")]:
+        check = compare_runs([dp, run])["identical_episodes"]
+        assert not check["identical"]
+        assert any(what in p for p in check["problems"]), check["problems"]
+    assert "WARNING: the arms did not run identical episodes" in markdown(compare_runs([dp, fewer]))
+
+
+def test_compare_rejects_bad_input(tmp_path, two_runs):
+    (tmp_path / "bad.json").write_text('{"tasks": []}')
+    with pytest.raises(ValueError, match="missing key 'run'"):
+        compare_runs([two_runs[0], tmp_path / "bad.json"])
+    with pytest.raises(FileNotFoundError, match="nothing"):
+        compare_runs([two_runs[0], tmp_path / "nothing" / "summary.json"])
+    with pytest.raises(ValueError, match="distinct label"):
+        compare_runs(list(two_runs), labels=["a", "a"])
+
+
+def test_compare_cli_exit_code(two_runs, tmp_path):
+    from tracepolicy.eval.cli import main
+
+    assert main(["compare", str(two_runs[0]), str(two_runs[1]), "--out", str(tmp_path / "c")]) == 0
+    fewer = _write_run(tmp_path / "f", "fewer", {0: [1, 1]})
+    assert main(["compare", str(two_runs[0]), str(fewer), "--out", str(tmp_path / "c2")]) == 1

@@ -1,0 +1,176 @@
+"""The closed-loop harness on the real LIBERO simulator: protocol order, init-state sequence,
+identical episodes across arms, the trace schedule, resume after an interruption."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tracepolicy.eval.compare import compare_runs
+from tracepolicy.eval.harness import EvalSettings, episode_seed, evaluate
+from tracepolicy.eval.policies import ScriptedPolicy
+from tracepolicy.planners import Planner, Trace
+
+pytestmark = pytest.mark.sim
+
+SUITE, TASK = "libero_goal", 8
+LIMIT = 16  # two 8-action chunks per episode keeps each episode ~1 s
+
+
+def _actions():
+    acts = np.zeros((LIMIT, 7), np.float32)
+    acts[:, 2] = 0.5  # move up: a visible, deterministic motion
+    acts[:, 6] = -1.0
+    return acts
+
+
+class LinePlanner(Planner):
+    """A real (if simple) planner: a straight line from the image centre to the right edge,
+    shifted by the query step so each query is distinguishable."""
+
+    name = "line"
+
+    def __init__(self):
+        self.calls = []
+
+    def plan(self, image, instruction, context=None):
+        self.calls.append((context.init_state_id, context.step, image.shape))
+        xs = np.linspace(0.5, 0.9, 8)
+        ys = np.full(8, 0.5 + 0.01 * context.step)
+        return Trace(np.stack([xs, ys], 1).astype(np.float32), latency_s=0.001)
+
+
+class BrokenPlanner(Planner):
+    name = "broken"
+
+    def plan(self, image, instruction, context=None):
+        raise RuntimeError("planner server down")
+
+
+def _settings(**kw):
+    base = dict(suite=SUITE, tasks=[TASK], episodes_per_task=3, max_episode_steps=LIMIT, videos_per_task=0,
+                render_profile="fast")
+    return EvalSettings(**{**base, **kw})
+
+
+def _episodes(folder):
+    return [json.loads(ln) for ln in (folder / "episodes.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def dp_arm(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dp")
+    policy = ScriptedPolicy(_actions(), cameras=("agentview",), resolution=32, record=True)
+    summary = evaluate(policy, None, _settings(videos_per_task=1), out, label="DP", progress=False)
+    return out, policy, summary
+
+
+@pytest.fixture(scope="module")
+def trace_arm(tmp_path_factory):
+    out = tmp_path_factory.mktemp("trace")
+    policy = ScriptedPolicy(_actions(), cameras=("agentview",), resolution=32, trace_mode="tokens", record=True)
+    planner = LinePlanner()
+    summary = evaluate(policy, planner, _settings(requery_every=6), out, label="DP+line", progress=False)
+    return out, policy, planner, summary
+
+
+def test_protocol_order_and_init_state_sequence(dp_arm):
+    from tracepolicy.envs.libero import LiberoEnv
+
+    out, policy, summary = dp_arm
+    eps = _episodes(out)
+    assert [e["init_state_id"] for e in eps] == [0, 1, 2]  # in order, one each
+    assert [e["env_init_state_id"] for e in eps] == [0, 1, 2]  # what the env itself reported
+    assert [e["seed"] for e in eps] == [episode_seed(0, SUITE, TASK, k) for k in range(3)]
+    assert all(e["length"] == LIMIT and e["limit"] == LIMIT and not e["success"] for e in eps)
+    assert len(policy.seen) == 3 * 2  # two chunks per 16-step episode
+    # The first frame each episode showed the policy is the settled init state k of a fresh env.
+    env = LiberoEnv(SUITE, TASK, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        for k in range(3):
+            obs, info = env.reset(options={"init_state_id": k})
+            first = policy.seen[2 * k]
+            assert info["step"] == 0
+            np.testing.assert_allclose(first["state"][0, -1], obs["state"], atol=1e-6)
+            np.testing.assert_array_equal(first["images.agentview"][0, -1], obs["images"]["agentview"])
+            # history at t = 0 is the first frame repeated (n_obs = 2)
+            np.testing.assert_array_equal(first["images.agentview"][0, 0], first["images.agentview"][0, 1])
+        # The second chunk sees two consecutive frames after 8 scripted steps: the arm moved up.
+        second = policy.seen[1]
+        assert second["state"][0, 1, 2] > second["state"][0, 0, 2] > policy.seen[0]["state"][0, 1, 2]
+    finally:
+        env.close()
+    assert summary["suites"][SUITE]["episodes"] == 3
+    assert (out / eps[0]["video"]).stat().st_size > 1000 and eps[1]["video"] is None
+
+
+def test_both_arms_receive_identical_init_states(dp_arm, trace_arm):
+    dp_out, dp_policy = dp_arm[0], dp_arm[1]
+    tr_out, tr_policy = trace_arm[0], trace_arm[1]
+    check = compare_runs([dp_out, tr_out])["identical_episodes"]
+    assert check["identical"] and check["start_states_checked"], check
+    for a, b in zip(dp_policy.seen[::2], tr_policy.seen[::2], strict=True):
+        np.testing.assert_array_equal(a["images.agentview"], b["images.agentview"])
+        np.testing.assert_array_equal(a["state"], b["state"])
+
+
+def test_trace_schedule_queries_at_multiples_of_k(trace_arm):
+    out, policy, planner, summary = trace_arm
+    # K = 6 over 16 steps: queries at steps 0, 6, 12 (the chunks are split to see those frames).
+    assert [(k, s) for k, s, _ in planner.calls] == [(k, s) for k in range(3) for s in (0, 6, 12)]
+    assert all(shape == (32, 32, 3) for *_, shape in planner.calls)
+    eps = _episodes(out)
+    assert all(e["planner_queries"] == 3 and e["planner_failures"] == 0 for e in eps)
+    # Chunk 0 (t = 0) used the t = 0 trace; chunk 1 (t = 8) the one made at step 6.
+    first, second = policy.seen[0], policy.seen[1]
+    assert first["trace_valid"].all() and second["trace_valid"].all()
+    assert first["trace"][0, 0, 1] == pytest.approx(0.5) and second["trace"][0, 0, 1] == pytest.approx(0.56)
+    assert summary["tasks"][0]["planner_queries"] == 9
+    assert json.loads((out / "run.json").read_text())["planner"]["name"] == "line"
+
+
+def test_planner_failures_are_counted_not_fatal(tmp_path):
+    policy = ScriptedPolicy(_actions(), cameras=("agentview",), resolution=32, trace_mode="tokens", record=True)
+    summary = evaluate(policy, BrokenPlanner(), _settings(episodes_per_task=1), tmp_path, progress=False)
+    (ep,) = _episodes(tmp_path)
+    assert ep["length"] == LIMIT and ep["planner_failures"] == 1
+    assert ep["planner_failure_kinds"] == {"error": 1}
+    assert not policy.seen[0]["trace_valid"].any()  # the policy got no trace, and ran on
+    assert summary["suites"][SUITE]["planner_failures"] == 1
+
+
+class CrashingPolicy(ScriptedPolicy):
+    """Dies (like a killed job) on its n-th chunk."""
+
+    def __init__(self, crash_at, **kw):
+        super().__init__(_actions(), **kw)
+        self.crash_at, self.calls = crash_at, 0
+
+    def predict_action_chunk(self, obs_batch):
+        self.calls += 1
+        if self.calls == self.crash_at:
+            raise KeyboardInterrupt("interrupted")
+        return super().predict_action_chunk(obs_batch)
+
+
+def test_resume_after_interruption(tmp_path, dp_arm):
+    kw = dict(cameras=("agentview",), resolution=32)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(CrashingPolicy(crash_at=4, **kw), None, _settings(), tmp_path, label="DP", progress=False)
+    first = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    assert len(first) == 1  # episode 0 finished; episode 1 died in its second chunk
+    policy = ScriptedPolicy(_actions(), record=True, **kw)
+    summary = evaluate(policy, None, _settings(), tmp_path, label="DP", progress=False)
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    assert lines[0] == first[0]  # kept as it was
+    assert [json.loads(ln)["init_state_id"] for ln in lines] == [0, 1, 2]  # nothing twice, nothing lost
+    assert len(policy.seen) == 2 * 2  # only episodes 1 and 2 ran again
+    assert summary["suites"][SUITE]["episodes"] == 3
+    # The resumed run is episode-for-episode the run that was never interrupted.
+    assert compare_runs([dp_arm[0], tmp_path])["identical_episodes"]["identical"]
+    # A finished run reruns nothing; a different evaluation in the same folder is refused.
+    again = ScriptedPolicy(_actions(), record=True, **kw)
+    evaluate(again, None, _settings(), tmp_path, label="DP", progress=False)
+    assert again.seen == []
+    with pytest.raises(ValueError, match="different evaluation"):
+        evaluate(again, None, _settings(seed=1), tmp_path, label="DP", progress=False)

@@ -1,0 +1,45 @@
+"""Wilson intervals against known values, and the per-task aggregates."""
+
+import pytest
+
+from tracepolicy.eval.stats import rate_summary, summarize_episodes, wilson_interval
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "lo", "hi"),
+    [
+        (8, 10, 0.490, 0.943),
+        (0, 10, 0.0, 0.278),
+        (10, 10, 0.722, 1.0),
+        (25, 50, 0.366, 0.634),
+        (1, 1, 0.207, 1.0),
+        (40, 50, 0.670, 0.888),
+    ],
+)
+def test_wilson_interval_known_values(k, n, lo, hi):
+    a, b = wilson_interval(k, n)
+    assert a == pytest.approx(lo, abs=5e-4)
+    assert b == pytest.approx(hi, abs=5e-4)
+
+
+def test_wilson_interval_edges_and_errors():
+    assert wilson_interval(0, 0) == (0.0, 1.0)  # no trials: no information
+    lo, hi = wilson_interval(3, 7)
+    assert 0 < lo < 3 / 7 < hi < 1
+    for bad in [(-1, 5), (6, 5), (1, -1)]:
+        with pytest.raises(ValueError, match="successes"):
+            wilson_interval(*bad)
+
+
+def test_rate_summary_and_episode_aggregates():
+    assert rate_summary(0, 0)["success_rate"] is None
+    eps = [
+        {"success": True, "length": 100, "planner_queries": 2, "planner_latency_s": 1.0, "planner_failures": 1},
+        {"success": False, "length": 300, "planner_queries": 2, "planner_latency_s": 3.0, "sim_error": "diverged"},
+    ]
+    s = summarize_episodes(eps)
+    assert s["successes"] == 1 and s["episodes"] == 2 and s["success_rate"] == 0.5
+    assert s["mean_length"] == 200 and s["mean_success_length"] == 100
+    assert s["planner_queries"] == 4 and s["planner_failures"] == 1 and s["sim_errors"] == 1
+    assert s["planner_mean_latency_s"] == pytest.approx(1.0)
+    assert s["ci95"] == list(wilson_interval(1, 2))

@@ -1,0 +1,71 @@
+"""Where and how to grasp things: per-category grasp affordances computed from collision geometry.
+
+Hollow things (bowls, plates, ramekins, pans) are taken by the rim with the fingers straddling the wall;
+a top-down grasp at their centre closes on nothing. Solid things (bottles, boxes, cans) are taken by
+the body across their narrower side. Drawers are taken by the handle (see `handle_grasp`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import Scene
+
+RIM_KEYWORDS = ("bowl", "plate", "ramekin", "pan", "basket")
+
+
+@dataclass(frozen=True)
+class Grasp:
+    pos: np.ndarray  # (3,) where the grip site closes
+    finger_dir: np.ndarray  # (2,) horizontal unit vector the fingers close along
+    kind: str  # "rim", "body" or "handle"
+
+
+def is_rim_object(category: str) -> bool:
+    return any(k in category.lower() for k in RIM_KEYWORDS)
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)[:2]
+    return v / (np.linalg.norm(v) + 1e-9)
+
+
+def object_grasp(scene: Scene, body: str, category: str, rng: np.random.Generator) -> Grasp:
+    """A randomised grasp for a movable object, from its collision geometry in its own frame."""
+    box = scene.body_frame_box(body)
+    pos, mat = scene.body_pos(body), scene.body_mat(body)
+    centre = pos + mat @ box.center
+    world = scene.world_box(body)
+    top, bottom = world.hi[2], world.lo[2]
+    if is_rim_object(category):
+        # The rim nearest +y world proved reachable and keeps the bowl level when set down.
+        angle = np.pi / 2 + rng.uniform(-0.35, 0.35)
+        radial = np.array([np.cos(angle), np.sin(angle)])
+        radius = min(box.half[0], box.half[1])
+        xy = centre[:2] + radial * (radius - rng.uniform(0.004, 0.008))
+        z = max(top - rng.uniform(0.018, 0.026), bottom + 0.01)
+        return Grasp(np.array([xy[0], xy[1], z]), radial, "rim")
+    # Close across the narrower horizontal side of the body.
+    narrow_axis = 0 if box.half[0] <= box.half[1] else 1
+    finger = _unit(mat[:, narrow_axis])
+    height = top - bottom
+    z = bottom + min(0.06, 0.55 * height) + rng.uniform(-0.008, 0.008)
+    z = float(np.clip(z, bottom + 0.012, top - 0.012))
+    xy = centre[:2] + rng.uniform(-0.004, 0.004, size=2)
+    return Grasp(np.array([xy[0], xy[1], z]), finger, "body")
+
+
+def handle_grasp(scene: Scene, drawer_body: str, pull_dir: np.ndarray) -> Grasp:
+    """The drawer handle: the collision geometry that sticks out furthest along the pull direction."""
+    geoms = scene.collision_geoms(drawer_body, subtree=False)
+    reach = []
+    for g in geoms:
+        corners = scene.geom_corners([g])
+        reach.append((corners @ pull_dir).max())
+    reach = np.asarray(reach)
+    front = [g for g, r in zip(geoms, reach, strict=True) if r >= reach.max() - 0.012]
+    pts = scene.geom_corners(front)
+    centre = (pts.min(0) + pts.max(0)) / 2
+    return Grasp(centre, _unit(pull_dir), "handle")

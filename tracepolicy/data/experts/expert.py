@@ -1,0 +1,232 @@
+"""The scripted expert: a task's BDDL goal planned into stages, each run with closed-loop skills.
+
+`ScriptedExpert(robosuite_env, rng).actions()` yields one action per control step; after every step it
+re-reads the simulator. `current_stage` tells which stage produced the last action (the stage boundaries
+that the trace labels use).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from . import skills
+from .affordances import handle_grasp, object_grasp
+from .plan import Stage, _articulated_object, _articulation_joints, articulation_is, plan_task
+from .scene import Scene
+from .skills import CLOSE, OPEN, SkillContext
+
+
+class ScriptedExpert:
+    def __init__(
+        self,
+        robosuite_env,
+        rng: np.random.Generator | int | None = None,
+        task_name: str = "",
+        language: str | None = None,
+    ):
+        self.env = robosuite_env
+        self.rng = np.random.default_rng(rng)
+        self.scene = Scene(robosuite_env)
+        self.stages: list[Stage] = plan_task(robosuite_env, task_name, language)
+        self.ctx = SkillContext(self.scene, self.rng, speed=float(self.rng.uniform(0.7, 1.0)))
+        self.current_stage = 0
+        self.failed_stage: int | None = None
+
+    # -- the action stream -----------------------------------------------------------------------
+    def actions(self) -> Iterator[np.ndarray]:
+        for i, stage in enumerate(self.stages):
+            self.current_stage = i
+            run = {
+                "pick_place": self._pick_place,
+                "push": self._push,
+                "open": self._open_close,
+                "close": self._open_close,
+                "turn_on": self._turn,
+                "turn_off": self._turn,
+            }[stage.kind]
+            ok = yield from run(stage)
+            if not ok:
+                self.failed_stage = i
+                self.ctx.log.append(f"stage {i} ({stage.kind} {stage.object}) failed")
+        # Nothing left to do: hold still with the gripper open until the episode ends.
+        self.ctx.gripper = OPEN
+        while True:
+            yield self.ctx.action(self.scene.eef_pos)
+
+    # -- pick and place --------------------------------------------------------------------------
+    def _category(self, bddl_name: str) -> str:
+        obj = self.env.objects_dict.get(bddl_name) or self.env.fixtures_dict.get(bddl_name)
+        return f"{type(obj).__name__} {bddl_name}"
+
+    def _pick(self, stage: Stage):
+        scene, ctx = self.scene, self.ctx
+        category = self._category(stage.bddl_object)
+        for _attempt in range(3):
+            g = object_grasp(scene, stage.object, category, self.rng)
+            ok = yield from skills.grasp(ctx, g, stage.object)
+            if ok:
+                z_obj, z_eef = scene.body_pos(stage.object)[2], scene.eef_pos[2]
+                yield from skills.move_to(
+                    ctx, [*scene.eef_pos[:2], z_eef + self.rng.uniform(0.08, 0.11)], tol=0.015
+                )
+                rose = scene.body_pos(stage.object)[2] - z_obj
+                if rose > 0.6 * (scene.eef_pos[2] - z_eef) and scene.gripper_touches(stage.object):
+                    return True
+            ctx.log.append(f"grasp of {stage.object} failed, retrying")
+            yield from skills.release(ctx, retreat=0.06)
+        return False
+
+    def _placement(self, stage: Stage) -> tuple[np.ndarray, float, float]:
+        """(object xy target, lowest bottom z, top of the obstacle to clear) for a placement."""
+        scene, target = self.scene, stage.target
+        if target in self.env.object_sites_dict and scene.has_site(target):
+            pos = scene.site_pos(target)
+            half = np.abs(scene.site_mat(target) @ scene.site_size(target))
+            xy = pos[:2] + self.rng.uniform(-0.3, 0.3, size=2) * np.minimum(half[:2], 0.02)
+            if stage.predicate and stage.predicate[0] == "in":
+                return xy, pos[2] - half[2], pos[2] + half[2]
+            return xy, pos[2], pos[2] + half[2]
+        body = scene.object_body(target)
+        box = scene.world_box(body)
+        return box.center[:2] + self.rng.uniform(-0.004, 0.004, size=2), box.lo[2], box.hi[2]
+
+    def _pick_place(self, stage: Stage):
+        scene, ctx = self.scene, self.ctx
+        ok = yield from self._pick(stage)
+        if not ok:
+            return False
+        xy, floor, top = self._placement(stage)
+        below = scene.eef_pos[2] - scene.world_box(stage.object).lo[2]
+        height = max(top + below + self.rng.uniform(0.04, 0.07), scene.eef_pos[2])
+        yield from skills.move_to(ctx, [*scene.eef_pos[:2], height], tol=0.02, max_steps=40)
+        yield from skills.carry(ctx, stage.object, xy, height)
+        yield from skills.lower_until_contact(ctx, stage.object, floor)
+        yield from skills.release(ctx)
+        return self._predicate_holds(stage)
+
+    def _predicate_holds(self, stage: Stage) -> bool:
+        return bool(self.env._eval_predicate(stage.predicate))
+
+    # -- push an object across the table ---------------------------------------------------------
+    def _push(self, stage: Stage):
+        scene, ctx = self.scene, self.ctx
+        goal = scene.site_pos(stage.target)[:2] if scene.has_site(stage.target) else None
+        if goal is None:
+            goal = scene.world_box(scene.object_body(stage.target)).center[:2]
+        goal = goal + self.rng.uniform(-0.008, 0.008, size=2)
+        box = scene.world_box(stage.object)
+        radius = max(box.half[0], box.half[1])
+        z = box.lo[2] + min(0.012, box.half[2])
+        ctx.gripper = CLOSE
+        ctx.yaw = 0.0
+        for _ in range(2):
+            centre = scene.world_box(stage.object).center[:2]
+            d = goal - centre
+            dist = np.linalg.norm(d)
+            if dist < 0.015:
+                break
+            d /= dist
+            behind = centre - d * (radius + 0.03)
+            yield from skills.move_to(ctx, [*scene.eef_pos[:2], max(scene.eef_pos[2], z + 0.1)], tol=0.02)
+            yield from skills.move_to(ctx, [*behind, z + 0.1], tol=0.015)
+            yield from skills.move_to(ctx, [*behind, z], tol=0.008, speed=0.6)
+            for _ in range(120):  # push, steering the contact point behind the object each step
+                centre = scene.world_box(stage.object).center[:2]
+                err = goal - centre
+                if np.linalg.norm(err) < 0.012:
+                    break
+                d = err / np.linalg.norm(err)
+                contact = centre - d * (radius - 0.005)
+                yield ctx.action([*(contact + d * 0.03), z], speed=min(ctx.speed, 0.5))
+        yield from skills.move_to(ctx, scene.eef_pos + np.array([0, 0, 0.08]), tol=0.02)
+        return self._predicate_holds(stage)
+
+    # -- drawers and doors -----------------------------------------------------------------------
+    def _open_direction(self, stage: Stage) -> tuple[np.ndarray, float]:
+        """World direction that opens the articulation and the joint value to aim for."""
+        props = _articulated_object(self.env, stage.target).object_properties["articulation"]
+        open_q = float(np.mean(props["default_open_ranges"]))
+        close_q = float(np.mean(props["default_close_ranges"]))
+        sign = np.sign(open_q - close_q)
+        d = sign * self.scene.joint_axis_world(stage.joint)
+        goal = open_q if stage.kind == "open" else close_q
+        return d, goal
+
+    def _open_close(self, stage: Stage):
+        scene, ctx = self.scene, self.ctx
+        if self.env.sim.model.jnt_type[self.env.sim.model.joint_name2id(stage.joint)] != 2:
+            ctx.log.append(f"{stage.joint} is not a slide joint: only drawers are supported")
+            return False
+        pull, goal_q = self._open_direction(stage)
+        state = "open" if stage.kind == "open" else "close"
+        for _attempt in range(2):
+            travel = abs(goal_q - scene.joint_qpos(stage.joint)) + 0.015
+            handle = handle_grasp(scene, stage.object, pull)
+            if stage.kind == "open":
+                g = type(handle)(handle.pos + np.array([0, 0, self.rng.uniform(-0.003, 0.003)]), handle.finger_dir, "handle")
+                ok = yield from skills.grasp(ctx, g, stage.object, approach=0.06)
+                if ok:
+                    end = scene.eef_pos + pull * travel
+                    yield from skills.slide(ctx, list(np.linspace(scene.eef_pos, end, 4)[1:]), speed=0.5)
+                yield from skills.release(ctx, retreat=0.06)
+            else:
+                ctx.gripper = CLOSE
+                ctx.yaw = skills.yaw_for_fingers(np.array([-pull[1], pull[0]]))
+                front = handle.pos + pull * 0.04
+                yield from skills.move_to(ctx, front + np.array([0, 0, 0.08]), tol=0.015)
+                yield from skills.move_to(ctx, front, tol=0.01, speed=0.6)
+                end = front - pull * (travel + 0.04)
+                yield from skills.slide(ctx, list(np.linspace(front, end, 4)[1:]), speed=0.6)
+                yield from skills.move_to(ctx, scene.eef_pos + pull * 0.05 + [0, 0, 0.06], tol=0.02)
+            if articulation_is(self.env, scene, stage.target, state):
+                return True
+        return False
+
+    # -- knobs -----------------------------------------------------------------------------------
+    def _turn(self, stage: Stage):
+        """Sweep a closed finger round a vertical-axis knob, pushing the tall end of its handle."""
+        scene, ctx = self.scene, self.ctx
+        obj = _articulated_object(self.env, stage.target)
+        props = obj.object_properties["articulation"]
+        on_q = float(np.mean(props["default_turnon_ranges"]))
+        off_q = float(np.mean(props["default_turnoff_ranges"]))
+        want = "turnon" if stage.kind == "turn_on" else "turnoff"
+        goal_q = min(props["default_turnon_ranges"]) + 0.3 if want == "turnon" else off_q
+        sign = np.sign(goal_q - scene.joint_qpos(stage.joint)) or np.sign(on_q - off_q)
+        anchor = scene.joint_anchor_world(stage.joint)
+        geoms = scene.collision_geoms(stage.object, subtree=False)
+        tops = np.array([scene.geom_corners([g])[:, 2].max() for g in geoms])
+        lever = [g for g, t in zip(geoms, tops, strict=True) if t >= tops.max() - 0.02]
+        base_top = max([t for t in tops if t < tops.max() - 0.02], default=anchor[2])
+        pts = scene.geom_corners(lever)
+        rel = pts[:, :2] - anchor[:2]
+        r = np.linalg.norm(rel, axis=1)
+        # The lever end farther along +x (away from the robot base) leaves room to sweep.
+        ends = rel[r > 0.8 * r.max()]
+        end = ends[np.argmax(ends[:, 0])]
+        theta0 = np.arctan2(end[1], end[0])
+        radius = 0.8 * np.linalg.norm(end)
+        z = (base_top + tops.max()) / 2 + 0.004
+        ctx.gripper = CLOSE
+        q0 = scene.joint_qpos(stage.joint)
+
+        def on_arc(theta):
+            return np.array([*(anchor[:2] + radius * np.array([np.cos(theta), np.sin(theta)])), z])
+
+        for _attempt in range(2):
+            start = theta0 + sign * (scene.joint_qpos(stage.joint) - q0) - sign * 0.8
+            yield from skills.move_to(ctx, on_arc(start) + [0, 0, 0.08], tol=0.015)
+            yield from skills.move_to(ctx, on_arc(start), tol=0.008, speed=0.5)
+            for k in range(1, 16):
+                if articulation_is(self.env, scene, stage.target, want) and (
+                    abs(scene.joint_qpos(stage.joint) - goal_q) < 0.2
+                    or sign * (scene.joint_qpos(stage.joint) - goal_q) > 0
+                ):
+                    break
+                yield from skills.move_to(ctx, on_arc(start + sign * 0.15 * k), tol=0.006, max_steps=8, speed=0.5)
+            yield from skills.move_to(ctx, scene.eef_pos + np.array([0, 0, 0.08]), tol=0.02)
+            if articulation_is(self.env, scene, stage.target, want):
+                return True
+        return False

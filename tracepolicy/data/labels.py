@@ -1,0 +1,826 @@
+"""Ground-truth trace labels for HDF5 demos (ours and upstream) by replaying their ``states``.
+
+For every step t the label is the trace a planner queried at step q(t) would give: the path of the
+object manipulated in the stage containing q(t), from q(t) to the end of that stage, projected into
+the upright agentview image, smoothed and resampled to 8 points (``tracepolicy.traces.make_trace``)
+and normalised by the image size. One physics replay per demo (set state + forward, no rendering)
+gives every body's position at every step; all steps are projected at once.
+
+Stages come from a demo's ``tracepolicy_stages`` attribute (our generator) or, for upstream demos,
+from object motion and gripper contact (``detect_stages``). Fallback: when the manipulated part
+barely moves over its stage (a knob or button turns in place), the trace is the gripper's path to
+and through the contact instead, and ``fallback`` is set for those steps.
+
+Output: the sidecar ``{task}_demo.traces.hdf5`` described in docs/ARCHITECTURE.md, written through a
+``.partial`` file that keeps finished demos, so an interrupted run resumes and the final file
+appears atomically (``os.replace``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from tracepolicy.traces import N_POINTS, make_trace, normalize
+
+LABELLER_VERSION = 1
+CAMERA = "agentview"
+DEFAULT_REQUERY_EVERY = 15
+# A stage whose object travels less than this (metres, path length) counts as "barely moves".
+MIN_OBJECT_TRAVEL_M = 0.02
+# Upstream stage detection: a body moving faster than this (m per step) is in motion ...
+MOTION_SPEED_M = 0.001
+# ... and a motion or contact run survives gaps this short (steps).
+MOTION_GAP_STEPS = 10
+CONTACT_MIN_STEPS = 3
+GRIP_SITE = "gripper0_grip_site"
+_ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_")
+_MOVABLE_JOINTS = (0, 2, 3)  # mjJNT_FREE, mjJNT_SLIDE, mjJNT_HINGE
+
+
+class LabelError(ValueError):
+    """A demo that cannot be labelled; the message names the file, demo and what is wrong."""
+
+
+# ---------------------------------------------------------------- stages
+
+
+@dataclass
+class Stage:
+    """One stage of a demo: ``object`` (a MuJoCo body) is manipulated over steps ``start <= t < end``
+    (half-open, as the expert records it)."""
+
+    kind: str
+    object: str
+    target: str | None
+    start: int
+    end: int  # exclusive
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "object": self.object,
+            "target": self.target,
+            "start": int(self.start),
+            "end": int(self.end),
+        }
+
+
+def stages_from_attr(raw, num_steps: int, where: str = "demo") -> list[Stage]:
+    """Parse a ``tracepolicy_stages`` attribute (JSON string or list of dicts) and check its ranges."""
+    if isinstance(raw, bytes):
+        raw = raw.decode()
+    if isinstance(raw, str):
+        try:
+            raw = json.loads(raw)
+        except json.JSONDecodeError as e:
+            raise LabelError(f"{where}: tracepolicy_stages is not valid JSON ({e})") from e
+    if not isinstance(raw, list) or not raw:
+        raise LabelError(f"{where}: tracepolicy_stages must be a non-empty list, got {raw!r}")
+    stages = []
+    for i, s in enumerate(raw):
+        missing = {"kind", "object", "start", "end"} - set(s) if isinstance(s, dict) else {"all"}
+        if missing:
+            raise LabelError(f"{where}: tracepolicy_stages[{i}] lacks {sorted(missing)}: {s!r}")
+        st = Stage(
+            str(s["kind"]), str(s["object"]), s.get("target"), int(s["start"]), int(s["end"])
+        )
+        if not 0 <= st.start < st.end <= num_steps:
+            raise LabelError(
+                f"{where}: tracepolicy_stages[{i}] has steps [{st.start}, {st.end}); "
+                f"expected 0 <= start < end <= {num_steps} (the demo's length)"
+            )
+        if stages and st.start < stages[-1].end:
+            raise LabelError(f"{where}: tracepolicy_stages[{i}] overlaps the stage before it")
+        stages.append(st)
+    return stages
+
+
+def stage_of_steps(stages: list[Stage], num_steps: int) -> np.ndarray:
+    """Stage index of every step; steps between stages belong to the next stage, steps after the
+    last stage to the last one (the robot retreats; the object stays where it was put)."""
+    ids = np.empty(num_steps, np.int32)
+    prev_end = 0
+    for i, st in enumerate(stages):
+        ids[prev_end : st.end] = i
+        prev_end = st.end
+    ids[prev_end:] = len(stages) - 1
+    return ids
+
+
+# ---------------------------------------------------------------- bodies of a LIBERO scene
+
+
+def _body_name(model, b: int) -> str:
+    import mujoco
+
+    return mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}"
+
+
+def movable_bodies(model) -> list[int]:
+    """Bodies that can be manipulated: objects with a free joint and articulated fixture parts."""
+    out = []
+    for b in range(1, model.nbody):
+        name = _body_name(model, b)
+        if name.startswith(_ROBOT_PREFIXES) or model.body_jntnum[b] == 0:
+            continue
+        adr = model.body_jntadr[b]
+        types = model.jnt_type[adr : adr + model.body_jntnum[b]]
+        if any(int(t) in _MOVABLE_JOINTS for t in types):
+            out.append(b)
+    return out
+
+
+def resolve_body(model, name: str) -> int:
+    """Body id for a stage's ``object``/``target``: a body name, a LIBERO object or fixture name
+    (``x`` -> ``x_main``), or a fixture region: ``wooden_cabinet_1_top_region`` is the top drawer
+    when exactly one moving part of the fixture has that word, else the fixture itself."""
+    names = {_body_name(model, b): b for b in range(model.nbody)}
+    for cand in (name, f"{name}_main"):
+        if cand in names:
+            return names[cand]
+    fixtures = sorted((n.removesuffix("_main") for n in names if n.endswith("_main")), key=len)
+    for fixture in reversed(fixtures):  # longest fixture name that prefixes the region name
+        if not name.startswith(fixture + "_"):
+            continue
+        word = name[len(fixture) + 1 :].removesuffix("_region")
+        parts = [b for b in movable_bodies(model) if _body_name(model, b).startswith(fixture)]
+        hits = [b for b in parts if _body_name(model, b).endswith("_" + word)]
+        return hits[0] if len(hits) == 1 else names[f"{fixture}_main"]
+    known = sorted(n for n in names if n.endswith("_main"))
+    raise LabelError(
+        f"unknown body {name!r} in this scene (objects and fixtures: {', '.join(known)})"
+    )
+
+
+def subtree_geoms(model, body: int) -> np.ndarray:
+    """Geom ids of a body and all bodies below it (what its segmentation mask is made of)."""
+    bodies = {body}
+    for b in range(body + 1, model.nbody):
+        if model.body_parentid[b] in bodies:
+            bodies.add(b)
+    return np.flatnonzero(np.isin(model.geom_bodyid, list(bodies)))
+
+
+# ---------------------------------------------------------------- replay
+
+
+@dataclass
+class Track:
+    """Privileged quantities of one demo, from one physics replay of its ``states``."""
+
+    bodies: list[int]  # movable body ids
+    names: list[str]
+    com: np.ndarray  # (T, B, 3) subtree centre of mass of each movable body
+    grip: np.ndarray  # (T, 3) gripper site (between the fingertips)
+    contact: np.ndarray  # (T, B) bool: a gripper geom touches the body (or a body below it)
+
+    def index(self, body: int) -> int:
+        try:
+            return self.bodies.index(body)
+        except ValueError:
+            raise LabelError(
+                f"body {body} is not a movable body of this scene ({self.names})"
+            ) from None
+
+
+def replay_track(sim, states: np.ndarray) -> Track:
+    """Set each row of ``states`` and run forward kinematics; record bodies, gripper and contacts."""
+    import mujoco
+
+    model, data = sim.model._model, sim.data._data
+    states = np.asarray(states, dtype=np.float64)
+    expected = sim.get_state().flatten().shape[0]
+    if states.ndim != 2 or states.shape[1] != expected:
+        raise LabelError(
+            f"states has shape {states.shape}; this task's scene expects (T, {expected}) "
+            "(a demo of another task, or another LIBERO version?)"
+        )
+    bodies = movable_bodies(model)
+    owner = np.full(model.nbody, -1)  # body -> index of the movable body it belongs to
+    for i, b in enumerate(bodies):
+        owner[b] = i
+    for b in range(1, model.nbody):
+        if owner[b] < 0 and owner[model.body_parentid[b]] >= 0:
+            owner[b] = owner[model.body_parentid[b]]
+    geom_owner = owner[model.geom_bodyid]
+    gripper_geom = np.array(
+        [_body_name(model, b).startswith("gripper0_") for b in model.geom_bodyid], dtype=bool
+    )
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, GRIP_SITE)
+    if site < 0:
+        raise LabelError(f"this scene has no site {GRIP_SITE!r}")
+    T = len(states)
+    com = np.empty((T, len(bodies), 3))
+    grip = np.empty((T, 3))
+    contact = np.zeros((T, len(bodies)), bool)
+    for t in range(T):
+        sim.set_state_from_flattened(states[t])
+        sim.forward()
+        com[t] = data.subtree_com[bodies]
+        grip[t] = data.site_xpos[site]
+        if data.ncon:
+            g = data.contact.geom[: data.ncon]
+            for a, b in ((0, 1), (1, 0)):
+                hit = gripper_geom[g[:, a]] & (geom_owner[g[:, b]] >= 0)
+                contact[t, geom_owner[g[hit, b]]] = True
+    return Track(bodies, [_body_name(model, b) for b in bodies], com, grip, contact)
+
+
+# ---------------------------------------------------------------- upstream stage detection
+
+
+def _runs(mask: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
+    """(start, end) inclusive runs of True, joining runs separated by at most ``max_gap`` False."""
+    idx = np.flatnonzero(mask)
+    if not len(idx):
+        return []
+    breaks = np.flatnonzero(np.diff(idx) > max_gap + 1)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    ends = np.concatenate([idx[breaks], [idx[-1]]])
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
+
+
+def detect_stages(track: Track, model=None) -> list[Stage]:
+    """Stages of a demo without expert metadata, from object motion and gripper contact.
+
+    A motion event is a run of steps in which a movable body moves (> 1 mm/step) and travels at
+    least ``MIN_OBJECT_TRAVEL_M``; a touch event is a contact run on a body that does not travel
+    (a button). Where events of different bodies overlap, the one the gripper touches wins, then
+    the one that travels further (a bowl carried onto a plate nudges the plate). Stage k ends where
+    its event ends; the last stage runs to the end of the demo.
+    """
+    T, B = track.contact.shape
+    speed = np.zeros((T, B))
+    speed[1:] = np.linalg.norm(np.diff(track.com, axis=0), axis=2)
+    events = []  # (start, end, body index, travel, touched)
+    for b in range(B):
+        contact_runs = [
+            r for r in _runs(track.contact[:, b], 2) if r[1] - r[0] + 1 >= CONTACT_MIN_STEPS
+        ]
+        moving = _runs(speed[:, b] > MOTION_SPEED_M, MOTION_GAP_STEPS)
+        covered = np.zeros(T, bool)
+        for s, e in moving:
+            travel = speed[s : e + 1, b].sum()
+            if travel < MIN_OBJECT_TRAVEL_M:
+                continue
+            touch = [r for r in contact_runs if r[0] <= e and r[1] >= s]
+            # The stage starts when the gripper first touches the object (the grasp).
+            s2 = min([s] + [r[0] for r in touch])
+            events.append((s2, e, b, travel, bool(touch)))
+            covered[s2 : e + 1] = True
+        for s, e in contact_runs:
+            if not covered[s : e + 1].any():
+                events.append((s, e, b, speed[s : e + 1, b].sum(), True))
+    # Greedy: keep the strongest event, drop every event overlapping it, repeat.
+    kept = []
+    for ev in sorted(events, key=lambda ev: (ev[4], ev[3]), reverse=True):
+        if all(ev[1] < k[0] or ev[0] > k[1] for k in kept):
+            kept.append(ev)
+    kept.sort()
+    if not kept:
+        # Nothing moved and nothing was touched: one stage on whatever moved most.
+        b = int(np.argmax(speed.sum(axis=0)))
+        kept = [(0, T - 1, b, 0.0, False)]
+    stages = []
+    for s, e, b, travel, _touched in kept:
+        kind = "move" if travel >= MIN_OBJECT_TRAVEL_M else "touch"
+        stages.append(Stage(kind, track.names[b], None, int(s), int(e) + 1))
+    stages[-1].end = T
+    return stages
+
+
+# ---------------------------------------------------------------- labels
+
+
+@dataclass
+class DemoLabels:
+    """Labels of one demo (the sidecar's ``demo_i`` group) plus what produced each query's trace."""
+
+    trace_requery: np.ndarray  # (T, 8, 2) float32 normalised upright xy
+    query_step_requery: np.ndarray  # (T,) int32
+    trace_once: np.ndarray  # (T, 8, 2)
+    query_step_once: np.ndarray  # (T,)
+    stage_id: np.ndarray  # (T,) int32, the stage step t is in
+    fallback: np.ndarray  # (T,) bool, trace_requery[t] follows the gripper
+    fallback_once: np.ndarray  # (T,) bool, same for trace_once
+    stages: list[Stage]
+    # query step -> (pixel path the trace was made from, fallback?) for the checks
+    query_paths: dict[int, tuple[np.ndarray, bool]] = field(default_factory=dict, repr=False)
+
+
+def query_steps_of(num_steps: int, requery_every: int | None) -> np.ndarray:
+    """q(t) for every step: 0 with a single query, else (t // K) * K."""
+    t = np.arange(num_steps, dtype=np.int32)
+    return np.zeros_like(t) if requery_every is None else (t // requery_every) * requery_every
+
+
+def label_track(
+    track: Track,
+    camera,
+    stages: list[Stage],
+    stage_bodies: list[int],
+    requery_every: int = DEFAULT_REQUERY_EVERY,
+) -> DemoLabels:
+    """Labels from a replayed track. ``camera`` is a ``CameraModel`` (``.project``, height, width);
+    ``stage_bodies`` the body id manipulated in each stage."""
+    if requery_every < 1:
+        raise ValueError(f"requery_every must be >= 1, got {requery_every}")
+    T = len(track.grip)
+    size = (camera.height, camera.width)
+    # Project everything once: (T, B, 3) -> (T, B, 2) pixels, and the gripper (T, 2).
+    com_xy = camera.project(track.com.reshape(-1, 3)).xy.reshape(T, -1, 2)
+    grip_xy = camera.project(track.grip).xy
+    stage_ids = stage_of_steps(stages, T)
+    cols = [track.index(b) for b in stage_bodies]
+    travel = [
+        np.linalg.norm(np.diff(track.com[st.start : st.end, c], axis=0), axis=1).sum()
+        for st, c in zip(stages, cols, strict=True)
+    ]
+    barely = [tr < MIN_OBJECT_TRAVEL_M for tr in travel]
+
+    cache: dict[int, tuple[np.ndarray, bool]] = {}
+    paths: dict[int, tuple[np.ndarray, bool]] = {}
+
+    def trace_at(q: int) -> tuple[np.ndarray, bool]:
+        if q not in cache:
+            s = stage_ids[q]
+            st, c = stages[s], cols[s]
+            if barely[s]:
+                # Gripper to and through the contact: up to the last touch of the part, if any.
+                touch = np.flatnonzero(track.contact[q : st.end, c])
+                end = q + int(touch[-1]) if len(touch) else st.end - 1
+                path = grip_xy[q : end + 1]
+            else:
+                path = com_xy[q : st.end, c]
+            paths[q] = (path, barely[s])
+            cache[q] = (normalize(make_trace(path, N_POINTS), size), barely[s])
+        return cache[q]
+
+    out = {}
+    for tag, k in (("requery", requery_every), ("once", None)):
+        q = query_steps_of(T, k)
+        traces = np.empty((T, N_POINTS, 2), np.float32)
+        fb = np.zeros(T, bool)
+        for qs in np.unique(q):
+            tr, f = trace_at(int(qs))
+            traces[q == qs] = tr
+            fb[q == qs] = f
+        out[tag] = (traces, q.astype(np.int32), fb)
+    return DemoLabels(
+        trace_requery=out["requery"][0],
+        query_step_requery=out["requery"][1],
+        trace_once=out["once"][0],
+        query_step_once=out["once"][1],
+        stage_id=stage_ids,
+        fallback=out["requery"][2],
+        fallback_once=out["once"][2],
+        stages=stages,
+        query_paths=paths,
+    )
+
+
+def label_demo(
+    sim,
+    camera,
+    states: np.ndarray,
+    stages: list[Stage] | None = None,
+    requery_every: int = DEFAULT_REQUERY_EVERY,
+    goal_targets: dict[str, str] | None = None,
+) -> DemoLabels:
+    """Replay ``states`` in ``sim`` and label every step. Without ``stages`` (upstream demos) they
+    are detected; ``goal_targets`` (object body -> goal target name) then fills in their targets."""
+    track = replay_track(sim, states)
+    model = sim.model._model
+    if stages is None:
+        stages = detect_stages(track, model)
+        for st in stages:
+            st.target = (goal_targets or {}).get(st.object)
+    bodies = [resolve_body(model, st.object) for st in stages]
+    # A stage may name a fixture whose moving part is a movable child (e.g. its drawer).
+    bodies = [_movable_owner(model, b, track) for b in bodies]
+    return label_track(track, camera, stages, bodies, requery_every)
+
+
+def _movable_owner(model, body: int, track: Track) -> int:
+    if body in track.bodies:
+        return body
+    b = body
+    while b > 0:
+        b = int(model.body_parentid[b])
+        if b in track.bodies:
+            return b
+    kids = [m for m in track.bodies if _is_below(model, m, body)]
+    if len(kids) == 1:
+        return kids[0]
+    raise LabelError(
+        f"body {_body_name(model, body)!r} neither moves nor holds exactly one moving part "
+        f"(movable bodies: {track.names})"
+    )
+
+
+def _is_below(model, b: int, ancestor: int) -> bool:
+    while b > 0:
+        if b == ancestor:
+            return True
+        b = int(model.body_parentid[b])
+    return False
+
+
+def goal_targets_from_problem(robosuite_env, model) -> dict[str, str]:
+    """Map the body each binary BDDL goal predicate moves (On/In x y) to its target ``y``."""
+    out = {}
+    for pred in getattr(robosuite_env, "parsed_problem", {}).get("goal_state", []):
+        if len(pred) == 3:
+            try:
+                out[_body_name(model, resolve_body(model, pred[1]))] = pred[2]
+            except LabelError:
+                continue
+    return out
+
+
+# ---------------------------------------------------------------- checks that can fail
+
+
+@dataclass
+class LabelCheck:
+    """One check of one query's trace; ``passed`` is None when the check does not apply."""
+
+    demo: str
+    query_step: int
+    name: str  # "arc_length", "start_on_object", "end_on_goal"
+    passed: bool | None
+    detail: str
+
+
+def check_arc_length(path_px: np.ndarray, trace_norm: np.ndarray, size, rtol: float = 0.02):
+    """The trace advances along the smoothed path and its points are equally spaced along it."""
+    from tracepolicy.traces import (
+        arc_length_gaps_along,
+        cumulative_arc_length,
+        denormalize,
+        is_arc_length_ordered,
+        smooth_path,
+    )
+
+    curve = smooth_path(path_px)
+    total = cumulative_arc_length(curve)[-1]
+    trace_px = denormalize(trace_norm, size)
+    if total < 1e-6:
+        ok = bool(np.allclose(trace_px, curve[0], atol=1e-3))
+        return ok, "static path: all points on the start" if ok else "static path, moving trace"
+    ordered = is_arc_length_ordered(trace_px, curve)
+    gaps = arc_length_gaps_along(trace_px, curve)
+    spread = float(np.abs(gaps - total / (len(trace_px) - 1)).max() / total)
+    ok = ordered and spread <= rtol
+    return ok, f"ordered={ordered}, gap error {spread:.3%} of the path length {total:.1f} px"
+
+
+def point_on_mask(point_px, mask: np.ndarray, tol_px: float) -> tuple[bool, float]:
+    """Is a continuous pixel point within ``tol_px`` of a mask pixel? Returns (ok, distance)."""
+    from scipy.ndimage import distance_transform_edt
+
+    if not mask.any():
+        return False, float("inf")
+    h, w = mask.shape
+    col, row = int(np.floor(point_px[0])), int(np.floor(point_px[1]))
+    if not (0 <= col < w and 0 <= row < h):
+        return False, float("inf")
+    dist = float(distance_transform_edt(~mask)[row, col])
+    return dist <= tol_px, dist
+
+
+def body_mask(env, geoms: np.ndarray, camera: str = CAMERA) -> np.ndarray:
+    """Visible pixels of the given geoms in the env's current state (upright)."""
+    import mujoco
+
+    seg = env.render_segmentation(camera)
+    return (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], geoms)
+
+
+def check_demo(
+    env,
+    states: np.ndarray,
+    labels: DemoLabels,
+    demo: str = "demo",
+    tol_px: float = 2.0,
+    camera: str = CAMERA,
+) -> list[LabelCheck]:
+    """Checks of a demo's labels, rendered with ``env`` (reset to the demo's init state):
+    arc-length order and spacing for every query; the first point on the manipulated object's
+    mask and the last point on the goal region for the first query of each stage (later queries
+    can have the object hidden in the gripper). The goal region is the stage target's mask in the
+    query frame, or, without a target (open a drawer, turn a knob), the part's mask where its path
+    ends. Leaves ``env`` in the state of the last checked step."""
+    model = env.sim.model._model
+    cam = env.camera_model(camera)
+    size = (cam.height, cam.width)
+    out = []
+    for q, (path, _) in sorted(labels.query_paths.items()):
+        ok, detail = check_arc_length(path, labels.trace_requery[q], size)
+        out.append(LabelCheck(demo, q, "arc_length", ok, detail))
+    gripper = np.flatnonzero(
+        [_body_name(model, b).startswith("gripper0_") for b in model.geom_bodyid]
+    )
+    firsts = {}
+    for q in sorted(labels.query_paths):
+        firsts.setdefault(int(labels.stage_id[q]), q)
+    for s, q in sorted(firsts.items()):
+        stage = labels.stages[s]
+        trace_px = labels.trace_requery[q] * np.array([cam.width, cam.height])
+        path, fallback = labels.query_paths[q]
+        part = resolve_body(model, stage.object)
+        env.sim.set_state_from_flattened(states[q])
+        env.sim.forward()
+        start_geoms = gripper if fallback else subtree_geoms(model, part)
+        ok, dist = point_on_mask(trace_px[0], body_mask(env, start_geoms, camera), tol_px)
+        what = "gripper" if fallback else stage.object
+        out.append(LabelCheck(demo, q, "start_on_object", ok, f"{dist:.1f} px from {what}"))
+        if stage.target:
+            try:
+                goal = resolve_body(model, stage.target)
+            except LabelError as e:
+                out.append(LabelCheck(demo, q, "end_on_goal", None, str(e)))
+                continue
+            mask = body_mask(env, subtree_geoms(model, goal), camera)
+            what = stage.target
+        else:
+            end = q + len(path) - 1
+            env.sim.set_state_from_flattened(states[end])
+            env.sim.forward()
+            mask = body_mask(env, subtree_geoms(model, part), camera)
+            what = f"{stage.object} at step {end}"
+        ok, dist = point_on_mask(trace_px[-1], mask, tol_px)
+        out.append(LabelCheck(demo, q, "end_on_goal", ok, f"{dist:.1f} px from {what}"))
+    return out
+
+
+# ---------------------------------------------------------------- files
+
+
+def task_of_file(data_attrs: dict, path: Path) -> tuple[str, int]:
+    """(suite, task id) of a demo file: ours record it; upstream files name their BDDL file."""
+    from tracepolicy.envs.libero import SUITES, task_names
+
+    if "tracepolicy_suite" in data_attrs and "tracepolicy_task_id" in data_attrs:
+        return str(data_attrs["tracepolicy_suite"]), int(data_attrs["tracepolicy_task_id"])
+    bddl = str(data_attrs.get("bddl_file_name", ""))
+    if not bddl:
+        raise LabelError(
+            f"{path}: data attrs have neither tracepolicy_suite/tracepolicy_task_id nor "
+            "bddl_file_name, so the task is unknown"
+        )
+    folder, stem = Path(bddl).parent.name, Path(bddl).stem
+    for suite in [folder] + [s for s in SUITES if s != folder]:
+        if suite in SUITES and stem in task_names(suite):
+            return suite, task_names(suite).index(stem)
+    raise LabelError(f"{path}: bddl_file_name {bddl!r} is no task of the LIBERO suites {SUITES}")
+
+
+def file_resolution(reader, path: Path) -> tuple[int, int]:
+    """Label resolution: the file's recorded resolution, else its agentview frames, else 128."""
+    res = reader.data_attrs.get("tracepolicy_resolution")
+    if isinstance(res, bytes | str):
+        try:
+            res = json.loads(res)  # write_demo_file JSON-encodes lists
+        except json.JSONDecodeError as e:
+            raise LabelError(f"{path}: tracepolicy_resolution {res!r} is not [H, W]") from e
+    if res is not None:
+        res = np.atleast_1d(np.asarray(res, dtype=int))
+        return (int(res[0]), int(res[-1]))
+    g = reader._data[reader.demo_keys[0]]["obs"]
+    if "agentview_rgb" in g:
+        return tuple(int(v) for v in g["agentview_rgb"].shape[1:3])
+    return (128, 128)
+
+
+def _file_attrs(path: Path, requery_every: int, resolution, suite: str, task_id: int) -> dict:
+    st = path.stat()
+    return {
+        "camera": CAMERA,
+        "image_convention": "upright",
+        "coords": "normalized_xy",
+        "requery_every": int(requery_every),
+        "source_file": str(path.name),
+        "labeller_version": LABELLER_VERSION,
+        "resolution": np.asarray(resolution, dtype=np.int64),
+        "source_size": int(st.st_size),
+        "source_mtime_ns": int(st.st_mtime_ns),
+        "suite": suite,
+        "task_id": int(task_id),
+    }
+
+
+def _attrs_match(f: h5py.File, attrs: dict) -> bool:
+    for k, v in attrs.items():
+        if k not in f.attrs:
+            return False
+        have = f.attrs[k]
+        if isinstance(have, bytes):
+            have = have.decode()
+        if not np.array_equal(np.asarray(have), np.asarray(v)):
+            return False
+    return True
+
+
+def _write_group(f: h5py.File, key: str, labels: DemoLabels) -> None:
+    if key in f:
+        del f[key]
+    g = f.create_group(key)
+    g.create_dataset("trace_requery", data=labels.trace_requery.astype(np.float32))
+    g.create_dataset("query_step_requery", data=labels.query_step_requery.astype(np.int32))
+    g.create_dataset("trace_once", data=labels.trace_once.astype(np.float32))
+    g.create_dataset("query_step_once", data=labels.query_step_once.astype(np.int32))
+    g.create_dataset("stage_id", data=labels.stage_id.astype(np.int32))
+    g.create_dataset("fallback", data=labels.fallback.astype(bool))
+    g.create_dataset("fallback_once", data=labels.fallback_once.astype(bool))
+    g.attrs["stages"] = json.dumps([s.to_dict() for s in labels.stages])
+    g.attrs["complete"] = True  # written last: a group without it is from an interrupted run
+
+
+def sidecar_is_current(demo_path, sidecar=None, requery_every: int = DEFAULT_REQUERY_EVERY) -> bool:
+    """True when the sidecar exists, was made from this very file with these settings, and is whole."""
+    from tracepolicy.data.hdf5 import DemoFileReader
+    from tracepolicy.paths import trace_sidecar
+
+    demo_path = Path(demo_path)
+    sidecar = Path(sidecar) if sidecar else trace_sidecar(demo_path)
+    if not sidecar.is_file():
+        return False
+    with DemoFileReader(demo_path, validate=False) as reader:
+        suite, task_id = task_of_file(reader.data_attrs, demo_path)
+        attrs = _file_attrs(
+            demo_path, requery_every, file_resolution(reader, demo_path), suite, task_id
+        )
+        keys = reader.demo_keys
+    try:
+        with h5py.File(sidecar, "r") as f:
+            return _attrs_match(f, attrs) and all(
+                k in f and f[k].attrs.get("complete", False) for k in keys
+            )
+    except OSError:
+        return False
+
+
+def label_file(
+    demo_path,
+    sidecar=None,
+    requery_every: int = DEFAULT_REQUERY_EVERY,
+    force: bool = False,
+    check: bool = False,
+    progress: bool = True,
+    tol_px: float = 2.0,
+    env=None,
+) -> tuple[Path, list[LabelCheck]]:
+    """Label every demo of one HDF5 file into its sidecar; skips a sidecar that is up to date and
+    resumes an interrupted run. With ``check``, runs ``check_demo`` on every demo (renders).
+    ``env``: a ``LiberoEnv`` of the file's task at its resolution to reuse (else one is built)."""
+    from tqdm import tqdm
+
+    from tracepolicy.data.hdf5 import ATTR_STAGES, DemoFileReader
+    from tracepolicy.envs.libero import LiberoEnv
+    from tracepolicy.paths import trace_sidecar
+
+    demo_path = Path(demo_path)
+    sidecar = Path(sidecar) if sidecar else trace_sidecar(demo_path)
+    if sidecar.resolve() == demo_path.resolve():
+        raise LabelError(f"{demo_path}: the sidecar must not be the demo file itself")
+    if not force and not check and sidecar_is_current(demo_path, sidecar, requery_every):
+        return sidecar, []
+    checks: list[LabelCheck] = []
+    with DemoFileReader(demo_path) as reader:
+        suite, task_id = task_of_file(reader.data_attrs, demo_path)
+        resolution = file_resolution(reader, demo_path)
+        attrs = _file_attrs(demo_path, requery_every, resolution, suite, task_id)
+        partial = sidecar.with_name(sidecar.name + ".partial")
+        if partial.exists():
+            try:
+                with h5py.File(partial, "r") as f:
+                    stale = force or not _attrs_match(f, attrs)
+            except OSError:
+                stale = True
+            if stale:
+                partial.unlink()
+        own_env = env is None
+        if own_env:
+            env = LiberoEnv(
+                suite, task_id, cameras=(CAMERA,), resolution=resolution, render_profile="fast"
+            )
+        elif (env.spec_task.suite, env.spec_task.task_id, (env.height, env.width)) != (
+            suite,
+            task_id,
+            tuple(resolution),
+        ):
+            raise LabelError(
+                f"{demo_path}: needs an env of {suite} task {task_id} at {resolution}, got "
+                f"{env.spec_task.suite} task {env.spec_task.task_id} at {(env.height, env.width)}"
+            )
+        try:
+            goal_targets = goal_targets_from_problem(env.robosuite_env, env.sim.model._model)
+            with h5py.File(partial, "a") as f:
+                for k, v in attrs.items():
+                    f.attrs[k] = v
+                todo = [
+                    k
+                    for k in reader.demo_keys
+                    if check or not (k in f and f[k].attrs.get("complete", False))
+                ]
+                for key in tqdm(todo, desc=f"label {demo_path.name}", disable=not progress):
+                    demo_attrs = reader.demo_attrs(key)
+                    states = reader._group(key)["states"][()]
+                    where = f"{demo_path}: data/{key}"
+                    stages = None
+                    if ATTR_STAGES in demo_attrs:
+                        stages = stages_from_attr(demo_attrs[ATTR_STAGES], len(states), where)
+                    env.reset(options={"init_state_id": int(demo_attrs.get("init_state_id", 0))})
+                    try:
+                        labels = label_demo(
+                            env.sim,
+                            env.camera_model(CAMERA),
+                            states,
+                            stages,
+                            requery_every,
+                            goal_targets,
+                        )
+                    except LabelError as e:
+                        raise LabelError(f"{where}: {e}") from e
+                    if check:
+                        checks += check_demo(env, states, labels, key, tol_px)
+                    _write_group(f, key, labels)
+                    f.flush()
+            os.replace(partial, sidecar)
+        finally:
+            if own_env:
+                env.close()
+    return sidecar, checks
+
+
+# ---------------------------------------------------------------- command line
+
+
+@dataclass
+class LabelConfig:
+    """``python -m tracepolicy.data label path=<file or folder> | suite=<suite> ...``"""
+
+    path: str | None = None  # a demo file, or a folder of *_demo.hdf5 files
+    suite: str | None = None  # label every demo file of this suite in the cache
+    requery_every: int = DEFAULT_REQUERY_EVERY
+    force: bool = False  # relabel even when the sidecar is up to date
+    check: bool = False  # also run the checks (renders; slower) and print a summary
+    tol_px: float = 2.0
+
+
+def demo_files(cfg: LabelConfig) -> list[Path]:
+    from tracepolicy.paths import dataset_dir
+
+    if (cfg.path is None) == (cfg.suite is None):
+        raise ValueError("give exactly one of path=<demo file or folder> or suite=<suite>")
+    root = Path(cfg.path) if cfg.path else dataset_dir(cfg.suite)
+    if root.is_file():
+        return [root]
+    if not root.is_dir():
+        raise FileNotFoundError(f"no demo file or folder at {root}")
+    files = sorted(p for p in root.glob("*_demo.hdf5"))
+    if not files:
+        raise FileNotFoundError(f"no *_demo.hdf5 files in {root}")
+    return files
+
+
+def summarize_checks(checks: list[LabelCheck]) -> str:
+    lines = []
+    for name in ("arc_length", "start_on_object", "end_on_goal"):
+        got = [c for c in checks if c.name == name]
+        passed = sum(c.passed is True for c in got)
+        skipped = sum(c.passed is None for c in got)
+        lines.append(f"{name:16s} {passed}/{len(got) - skipped} passed ({skipped} n/a)")
+    lines += [
+        f"  FAIL {c.demo} q={c.query_step} {c.name}: {c.detail}"
+        for c in checks
+        if c.passed is False
+    ][:20]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(LabelConfig), OmegaConf.from_dotlist(list(argv or []))
+    )
+    cfg = LabelConfig(**OmegaConf.to_object(cfg).__dict__)
+    all_checks = []
+    for path in demo_files(cfg):
+        sidecar, checks = label_file(
+            path, None, cfg.requery_every, cfg.force, cfg.check, True, cfg.tol_px
+        )
+        print(f"{path} -> {sidecar}")
+        all_checks += checks
+    if cfg.check:
+        print(summarize_checks(all_checks))
+        return 0 if all(c.passed is not False for c in all_checks) else 1
+    return 0

@@ -1,0 +1,5 @@
+import sys
+
+from tracepolicy.eval.cli import main
+
+sys.exit(main())

@@ -1,0 +1,141 @@
+"""Turning a resolved eval config (configs/eval.yaml) into an evaluation or a sweep, and the
+`python -m tracepolicy.eval` commands (compare, report)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from . import deps
+
+_AUTO = "auto"
+
+
+def settings_from_config(cfg: dict[str, Any], ckpt_env: dict[str, Any]):
+    from .harness import EvalSettings
+
+    requery = cfg.get("requery_every", _AUTO)
+    if requery == _AUTO:
+        requery = (ckpt_env.get("trace_schedule") or {}).get("requery_every")
+    profile = cfg.get("render_profile", _AUTO)
+    if profile == _AUTO:
+        profile = ckpt_env.get("render_profile") or "libero"
+    suite = cfg["suite"]
+    if ckpt_env.get("suite") and ckpt_env["suite"] != suite:
+        print(f"note: the checkpoint was trained on {ckpt_env['suite']}, evaluating on {suite}", file=sys.stderr)
+    return EvalSettings(
+        suite=suite,
+        tasks=cfg.get("tasks"),
+        episodes_per_task=int(cfg["episodes_per_task"]),
+        first_init_state=int(cfg.get("first_init_state", 0)),
+        num_envs=int(cfg["num_envs"]),
+        max_episode_steps=cfg.get("max_episode_steps"),
+        seed=int(cfg["seed"]),
+        requery_every=requery,
+        on_planner_failure=cfg.get("on_planner_failure", "keep_last"),
+        videos_per_task=int(cfg.get("videos_per_task", 2)),
+        video_camera=cfg.get("video_camera", "agentview"),
+        render_profile=profile,
+        device=cfg.get("device", "cpu"),
+    )
+
+
+def _render_resolution(cfg: dict[str, Any], ckpt_env: dict[str, Any], policy) -> int | None:
+    res = cfg.get("resolution", _AUTO)
+    if res == _AUTO:
+        res = ckpt_env.get("data_resolution") or ckpt_env.get("resolution")
+    if isinstance(res, list | tuple):
+        if len(set(res)) != 1:
+            raise ValueError(f"resolution {res!r}: the harness renders square frames")
+        res = res[0]
+    return None if res is None else int(res)
+
+
+def planner_name(planner_cfg: Any) -> str:
+    if not planner_cfg:
+        return "none"
+    if isinstance(planner_cfg, str):
+        return planner_cfg
+    target = str(planner_cfg.get("_target_", "planner"))
+    return planner_cfg.get("name") or target.rsplit(".", 1)[-1].removesuffix("Planner").lower()
+
+
+def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
+    from .harness import evaluate
+    from .policies import policy_meta
+
+    checkpoint = str(cfg["checkpoint"])
+    ckpt_env = deps.checkpoint_env(checkpoint)
+    settings = settings_from_config(cfg, ckpt_env)
+    policy = deps.load_policy(checkpoint, device=settings.device)
+    res = _render_resolution(cfg, ckpt_env, policy)
+    if res is not None:
+        policy.render_resolution = res  # read by policy_meta: render the frames it was trained on
+    meta = policy_meta(policy)
+    pname = planner_name(cfg.get("planner"))
+    planner = deps.build_planner(cfg.get("planner"), cache=cfg.get("planner_cache", True)) if meta.uses_trace else None
+    if meta.uses_trace and planner is None:
+        raise ValueError(f"{checkpoint}: a trace policy (trace_mode={meta.trace_mode!r}) needs planner=<name>")
+    label = cfg.get("label") or ("DP" if not meta.uses_trace else f"DP+{pname}")
+    out_dir = cfg.get("out_dir") or str(
+        Path("outputs") / "eval" / Path(checkpoint).resolve().name / (pname if meta.uses_trace else "none") / settings.suite
+    )
+    try:
+        if cfg.get("mode", "eval") == "sweep":
+            from .robustness import run_sweep
+
+            if planner is None:
+                raise ValueError("mode=sweep needs a trace policy and planner=<name> (normally oracle)")
+            sw = cfg.get("sweep") or {}
+            result = run_sweep(
+                policy, planner, settings, out_dir, noise_px=sw.get("noise_px", (0, 2, 4, 8, 16)),
+                dropout=sw.get("point_dropout", (0.25, 0.5, 0.75)), seed=int(sw.get("seed", 0)),
+                checkpoint=checkpoint, progress=cfg.get("progress", True),
+            )
+            print(Path(out_dir, "sweep.md").read_text())
+            return result
+        summary = evaluate(policy, planner, settings, out_dir, checkpoint=checkpoint, label=label,
+                           progress=cfg.get("progress", True))
+        print(Path(out_dir, "results.md").read_text())
+        print(f"results: {out_dir}/summary.json")
+        return summary
+    finally:
+        if planner is not None:
+            planner.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m tracepolicy.eval")
+    sub = parser.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("compare", help="put evaluation runs side by side (table, JSON, bar chart)")
+    c.add_argument("runs", nargs="+", help="run folders (or their summary.json); the first is the baseline")
+    c.add_argument("--labels", nargs="+", help="one name per run (default: each run's label)")
+    c.add_argument("--out", default=None, help="output folder (default: beside the first run, compare/)")
+    c.add_argument("--allow-mismatch", action="store_true", help="exit 0 even if the arms ran different episodes")
+    r = sub.add_parser("report", help="rebuild summary.json/results.md of a run from its episodes.jsonl")
+    r.add_argument("run")
+    args = parser.parse_args(argv)
+
+    if args.command == "compare":
+        from .compare import markdown, write_comparison
+
+        out = args.out or str(Path(args.runs[0]).parent / "compare")
+        result = write_comparison(args.runs, out, args.labels)
+        print(markdown(result))
+        print(f"written: {out}/compare.md, compare.json, compare.png")
+        if not result["identical_episodes"]["identical"] and not args.allow_mismatch:
+            print("error: the runs did not evaluate identical episodes", file=sys.stderr)
+            return 1
+        return 0
+    if args.command == "report":
+        from .records import EpisodeLog, read_json
+        from .report import write_reports
+
+        folder = Path(args.run)
+        summary = write_reports(folder, read_json(folder / "run.json"), EpisodeLog(folder / "episodes.jsonl").records())
+        print(json.dumps(summary["suites"], indent=2))
+        return 0
+    return 2

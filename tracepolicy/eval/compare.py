@@ -1,0 +1,251 @@
+"""Runs side by side: per-task and per-suite tables (the paper's appendix form), a bar chart with
+Wilson intervals, and the check that every arm ran the identical episodes (init states, seeds and
+the simulator state at t = 0)."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from .records import atomic_write_json, atomic_write_text, read_json
+from .stats import rate_summary
+
+# Column order and names of the Embodied-R1 appendix table.
+SUITE_COLUMNS = [
+    ("libero_goal", "Goal"),
+    ("libero_spatial", "Spatial"),
+    ("libero_object", "Object"),
+    ("libero_10", "Long"),
+]
+PAPER_ROWS = {  # Embodied-R1 appendix, 50 demos per task (success %)
+    "DP (paper)": {"libero_goal": 64.3, "libero_spatial": 76.1, "libero_object": 71.4, "libero_10": 45.9, "avg": 64.4},
+    "DP + Embodied-R1 trace (paper)": {
+        "libero_goal": 80.7,
+        "libero_spatial": 89.6,
+        "libero_object": 78.7,
+        "libero_10": 68.7,
+        "avg": 79.4,
+    },
+}
+
+
+def load_run(path: str | os.PathLike) -> dict[str, Any]:
+    """A run folder (or its summary.json) -> {"summary", "episodes", "path"}."""
+    p = Path(path)
+    folder = p if p.is_dir() else p.parent
+    summary_path = p / "summary.json" if p.is_dir() else p
+    summary = read_json(summary_path)
+    for key in ("run", "tasks", "suites"):
+        if key not in summary:
+            raise ValueError(f"{summary_path}: not an evaluation summary (missing key {key!r})")
+    episodes = []
+    log = folder / "episodes.jsonl"
+    if log.exists():
+        episodes = [json.loads(ln) for ln in log.read_text().splitlines() if ln.strip().startswith("{")]
+    else:  # a summary alone still carries init states and seeds per task
+        for t in summary["tasks"]:
+            for k, seed in zip(t["init_state_ids"], t["seeds"], strict=True):
+                episodes.append({"suite": t["suite"], "task_id": t["task_id"], "init_state_id": k, "seed": seed})
+    return {"summary": summary, "episodes": episodes, "path": str(folder)}
+
+
+def check_identical_episodes(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Did every run evaluate the same (suite, task, init state) with the same seed and start state?"""
+
+    def table(run):
+        return {
+            (e["suite"], e["task_id"], e["init_state_id"]): (e.get("seed"), e.get("start_state_sha1"))
+            for e in run["episodes"]
+        }
+
+    ref = table(runs[0])
+    problems: list[str] = []
+    for run in runs[1:]:
+        other = table(run)
+        only_ref, only_other = sorted(set(ref) - set(other)), sorted(set(other) - set(ref))
+        if only_ref:
+            problems.append(f"{run['path']} lacks {len(only_ref)} episodes of {runs[0]['path']}, e.g. {only_ref[0]}")
+        if only_other:
+            problems.append(f"{run['path']} has {len(only_other)} episodes {runs[0]['path']} lacks, e.g. {only_other[0]}")
+        for key in sorted(set(ref) & set(other)):
+            (s1, d1), (s2, d2) = ref[key], other[key]
+            if s1 != s2:
+                problems.append(f"{key}: seed {s1} in {runs[0]['path']} but {s2} in {run['path']}")
+            elif d1 and d2 and d1 != d2:
+                problems.append(f"{key}: start state {d1} in {runs[0]['path']} but {d2} in {run['path']}")
+    settings = [
+        {k: r["summary"]["run"]["settings"].get(k) for k in ("limit", "seed", "num_envs", "render_profile")}
+        for r in runs
+    ]
+    if any(s != settings[0] for s in settings[1:]):
+        problems.append(f"protocol settings differ between runs: {settings}")
+    digests = all(e.get("start_state_sha1") for r in runs for e in r["episodes"])
+    return {
+        "identical": not problems,
+        "episodes": len(ref),
+        "start_states_checked": digests,
+        "problems": problems[:20],
+    }
+
+
+def _label(run: dict[str, Any], i: int) -> str:
+    r = run["summary"]["run"]
+    return r.get("label") or f"run{i}:{Path(run['path']).name}"
+
+
+def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None) -> dict[str, Any]:
+    runs = [load_run(p) for p in paths]
+    if len(runs) < 2:
+        raise ValueError("compare needs at least two runs")
+    if labels is None:
+        labels = [_label(r, i) for i, r in enumerate(runs)]
+        labels = [lb if labels.count(lb) == 1 else f"{lb} ({i})" for i, lb in enumerate(labels)]
+    if len(labels) != len(runs) or len(set(labels)) != len(labels):
+        raise ValueError(f"need one distinct label per run, got {labels} for {len(runs)} runs")
+    check = check_identical_episodes(runs)
+    task_keys = sorted({(t["suite"], t["task_id"]) for r in runs for t in r["summary"]["tasks"]})
+    names = {(t["suite"], t["task_id"]): t["task_name"] for r in runs for t in r["summary"]["tasks"]}
+    tasks = []
+    for key in task_keys:
+        row = {"suite": key[0], "task_id": key[1], "task_name": names[key], "arms": {}}
+        for label, r in zip(labels, runs, strict=True):
+            t = next((t for t in r["summary"]["tasks"] if (t["suite"], t["task_id"]) == key), None)
+            row["arms"][label] = None if t is None else rate_summary(t["successes"], t["episodes"])
+        tasks.append(row)
+    suites = {}
+    for suite in sorted({k[0] for k in task_keys}):
+        suites[suite] = {
+            label: (
+                rate_summary(r["summary"]["suites"][suite]["successes"], r["summary"]["suites"][suite]["episodes"])
+                if suite in r["summary"]["suites"]
+                else None
+            )
+            for label, r in zip(labels, runs, strict=True)
+        }
+    averages = {}
+    for label in labels:
+        rates = [suites[s][label]["success_rate"] for s in suites if suites[s][label]]
+        averages[label] = sum(rates) / len(rates) if rates else None
+    return {
+        "labels": labels,
+        "runs": [r["path"] for r in runs],
+        "identical_episodes": check,
+        "tasks": tasks,
+        "suites": suites,
+        "average_over_suites": averages,
+        "paper": PAPER_ROWS,
+    }
+
+
+def _cell(rate: dict[str, Any] | None) -> str:
+    if rate is None or rate["success_rate"] is None:
+        return "-"
+    lo, hi = rate["ci95"]
+    return f"{100 * rate['success_rate']:.1f} [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def _delta(row: dict[str, Any], labels: list[str]) -> str:
+    a, b = row.get(labels[0]), row.get(labels[-1])
+    if not a or not b or a["success_rate"] is None or b["success_rate"] is None:
+        return "-"
+    return f"{100 * (b['success_rate'] - a['success_rate']):+.1f}"
+
+
+def markdown(result: dict[str, Any]) -> str:
+    labels = result["labels"]
+    check = result["identical_episodes"]
+    lines = ["# Comparison", ""]
+    if check["identical"]:
+        what = "init states, seeds" + (" and start states" if check["start_states_checked"] else "")
+        lines.append(f"All arms ran the identical {check['episodes']} episodes (same {what}).")
+    else:
+        lines.append("**WARNING: the arms did not run identical episodes:**")
+        lines += [f"- {p}" for p in check["problems"]]
+    lines += ["", "## Per suite (success %, paper appendix form)", ""]
+    present = [(s, n) for s, n in SUITE_COLUMNS if s in result["suites"]]
+    present += [(s, s) for s in result["suites"] if s not in dict(SUITE_COLUMNS)]
+    header = "| arm | " + " | ".join(n for _, n in present) + " | Avg |"
+    lines += [header, "|" + " --- |" * (len(present) + 2)]
+    for label in labels:
+        cells = []
+        for s, _ in present:
+            r = result["suites"][s][label]
+            cells.append("-" if not r or r["success_rate"] is None else f"{100 * r['success_rate']:.1f}")
+        avg = result["average_over_suites"][label]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {'-' if avg is None else f'{100 * avg:.1f}'} |")
+    for name, row in PAPER_ROWS.items():
+        lines.append(f"| {name} | " + " | ".join(f"{row[s]:.1f}" if s in row else "-" for s, _ in present) + f" | {row['avg']:.1f} |")
+    lines += ["", "## Per task (success % [Wilson 95% CI])", ""]
+    lines += [
+        "| suite | task | " + " | ".join(labels) + f" | Δ ({labels[-1]} − {labels[0]}) |",
+        "|" + " --- |" * (len(labels) + 3),
+    ]
+    for t in result["tasks"]:
+        lines.append(
+            f"| {t['suite']} | {t['task_id']}: {t['task_name']} | "
+            + " | ".join(_cell(t["arms"][lb]) for lb in labels)
+            + f" | {_delta(t['arms'], labels)} |"
+        )
+    for s, arms in result["suites"].items():
+        lines.append(f"| **{s}** | all | " + " | ".join(_cell(arms[lb]) for lb in labels) + f" | {_delta(arms, labels)} |")
+    return "\n".join(lines) + "\n"
+
+
+def bar_chart(result: dict[str, Any], path: str | os.PathLike) -> None:
+    """Grouped bars (one group per task, then one per suite) with Wilson 95% error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    labels = result["labels"]
+    groups = [(f"{t['suite'].replace('libero_', '')}/{t['task_id']}", t["arms"]) for t in result["tasks"]]
+    groups += [(f"{s.replace('libero_', '')}\n(all)", arms) for s, arms in result["suites"].items()]
+    x = np.arange(len(groups))
+    width = 0.8 / len(labels)
+    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(groups) * len(labels) + 2), 4))
+    for j, label in enumerate(labels):
+        rates, lo, hi = [], [], []
+        for _, arms in groups:
+            r = arms.get(label)
+            p = r["success_rate"] if r and r["success_rate"] is not None else np.nan
+            rates.append(100 * p)
+            lo.append(100 * (p - r["ci95"][0]) if r else 0)
+            hi.append(100 * (r["ci95"][1] - p) if r else 0)
+        ax.bar(x + (j - (len(labels) - 1) / 2) * width, rates, width, yerr=[lo, hi], capsize=2, label=label)
+    ax.set_xticks(x, [g[0] for g in groups], rotation=45, ha="right", fontsize=8)
+    ax.set_ylabel("success % (Wilson 95% CI)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def save_figure(fig, path: str | os.PathLike) -> None:
+    """savefig into memory, then an atomic write (a reader never sees half a PNG)."""
+    path = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "wb") as f:
+        f.write(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def write_comparison(
+    paths: list[str | os.PathLike], out_dir: str | os.PathLike, labels: list[str] | None = None
+) -> dict[str, Any]:
+    """compare.json, compare.md and compare.png in `out_dir`."""
+    out_dir = Path(out_dir)
+    result = compare_runs(paths, labels)
+    atomic_write_json(out_dir / "compare.json", result)
+    atomic_write_text(out_dir / "compare.md", markdown(result))
+    bar_chart(result, out_dir / "compare.png")
+    return result

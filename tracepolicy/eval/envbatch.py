@@ -1,0 +1,183 @@
+"""The parallel envs of one task as the harness sees them: per-env reset, per-env chunk execution.
+
+`SerialEnvs` keeps LiberoEnvs in this process (num_envs == 1, and tests); `VectorEnvs` drives the
+env layer's gymnasium AsyncVectorEnv. A gymnasium vector env passes one `options` dict and one
+`call` argument list to every worker, but each env here needs its own init state and its own
+actions, so `VectorEnvs` talks to each worker through the vector env's own pipe protocol
+(`reset` / `_call` commands, the same messages `AsyncVectorEnv.reset_async`/`call_async` send).
+Workers stay built inside their subprocess (GL contexts do not survive fork).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import deps
+
+
+@dataclass
+class ChunkOutcome:
+    """What one env did during one execute_chunk call."""
+
+    frames: list[dict]  # rendered observations, oldest first (each has "images" and "state")
+    steps: int  # policy steps actually run (fewer than asked when the episode ended)
+    terminated: bool
+    truncated: bool
+    info: dict = field(default_factory=dict)
+
+    @property
+    def done(self) -> bool:
+        return bool(self.terminated or self.truncated or self.info.get("sim_error"))
+
+
+def chunk_outcome(ret: Any, n_actions: int) -> ChunkOutcome:
+    """Normalise the env layer's `execute_chunk` answer (adapter: its exact shape lives here)."""
+    if isinstance(ret, ChunkOutcome):
+        return ret
+    if hasattr(ret, "rendered") and hasattr(ret, "n_steps"):  # envs.libero.env.ChunkResult
+        return ChunkOutcome(list(ret.rendered), int(ret.n_steps), bool(ret.terminated), bool(ret.truncated), dict(ret.info))
+    if isinstance(ret, dict):  # a dict-style result
+        frames = list(ret.get("frames") or ret.get("observations") or [])
+        return ChunkOutcome(
+            frames=frames,
+            steps=int(ret.get("steps", ret.get("num_steps", n_actions))),
+            terminated=bool(ret.get("terminated", False)),
+            truncated=bool(ret.get("truncated", False)),
+            info=dict(ret.get("info", {})),
+        )
+    obs, _reward, terminated, truncated, info = ret  # gymnasium 5-tuple
+    info = dict(info)
+    frames = info.pop("frames", None) or info.pop("rendered", None)
+    if frames is None:
+        frames = obs if isinstance(obs, list) else ([obs] if "images" in obs else [])
+    steps = int(info.get("steps_run", info.get("num_steps", n_actions)))
+    return ChunkOutcome(list(frames), steps, bool(terminated), bool(truncated), info)
+
+
+def state_digest(flat_state: np.ndarray) -> str:
+    """A short digest of a flattened sim state (rounded, so it survives float printing noise)."""
+    arr = np.round(np.asarray(flat_state, np.float64), 8) + 0.0  # + 0.0 folds -0.0 into 0.0
+    return hashlib.sha1(arr.tobytes()).hexdigest()[:16]
+
+
+class SerialEnvs:
+    """LiberoEnvs living in this process, stepped one after another."""
+
+    def __init__(self, envs: Sequence[Any]):
+        self.envs = list(envs)
+        self.num_envs = len(self.envs)
+
+    @classmethod
+    def build(cls, suite: str, task_id: int, num_envs: int, **env_kwargs) -> SerialEnvs:
+        return cls([deps.make_env(suite, task_id, **env_kwargs) for _ in range(num_envs)])
+
+    def reset(self, i: int, init_state_id: int, seed: int) -> tuple[dict, dict]:
+        return self.envs[i].reset(seed=seed, options={"init_state_id": init_state_id})
+
+    def execute_chunks(
+        self, idx: Sequence[int], actions: Sequence[np.ndarray], n_render: Sequence[int]
+    ) -> list[ChunkOutcome]:
+        return [
+            chunk_outcome(self.envs[i].execute_chunk(a, n_render=r), len(a))
+            for i, a, r in zip(idx, actions, n_render, strict=True)
+        ]
+
+    def sim_state(self, i: int) -> np.ndarray:
+        return np.asarray(self.envs[i].get_sim_state())
+
+    def planner_env(self, i: int):
+        """The env a privileged planner may read (the real one: the harness restores its state)."""
+        return self.envs[i]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class VectorEnvs:
+    """The env layer's AsyncVectorEnv, addressed one worker at a time."""
+
+    def __init__(self, vec, suite: str, task_id: int, env_kwargs: dict):
+        self.vec = vec
+        self.num_envs = vec.num_envs
+        self._shadow = None  # a main-process env mirrored from a worker, for privileged planners
+        self._shadow_args = (suite, task_id, env_kwargs)
+
+    @classmethod
+    def build(cls, suite: str, task_id: int, num_envs: int, **env_kwargs) -> VectorEnvs:
+        return cls(deps.make_vector_env(suite, task_id, num_envs, **env_kwargs), suite, task_id, env_kwargs)
+
+    def _send(self, items: Sequence[tuple[int, str, Any]]) -> list[Any]:
+        """Send (worker, command, data) messages, then collect the answers in the same order."""
+        pipes = self.vec.parent_pipes
+        for i, command, data in items:
+            pipes[i].send((command, data))
+        answers, successes = [], []
+        for i, _, _ in items:
+            result, ok = pipes[i].recv()
+            answers.append(result)
+            successes.append(ok)
+        if not all(successes):
+            self.vec._raise_if_errors(successes)  # re-raises the worker's exception here
+        return answers
+
+    def _call(self, idx: Sequence[int], name: str, args_per_env: Sequence[tuple], kwargs_per_env=None):
+        kwargs_per_env = kwargs_per_env or [{}] * len(idx)
+        return self._send(
+            [(i, "_call", (name, a, k)) for i, a, k in zip(idx, args_per_env, kwargs_per_env, strict=True)]
+        )
+
+    def reset(self, i: int, init_state_id: int, seed: int) -> tuple[dict, dict]:
+        (obs, info), = self._send([(i, "reset", {"seed": seed, "options": {"init_state_id": init_state_id}})])
+        if obs is None:  # the vector env uses shared memory: read the observation from there
+            from gymnasium.vector.utils import read_from_shared_memory
+
+            batched = read_from_shared_memory(
+                self.vec.single_observation_space, self.vec.shared_memory, self.num_envs
+            )
+            obs = _index_obs(batched, i)
+        return obs, info
+
+    def execute_chunks(
+        self, idx: Sequence[int], actions: Sequence[np.ndarray], n_render: Sequence[int]
+    ) -> list[ChunkOutcome]:
+        rets = self._call(
+            idx, "execute_chunk", [(np.asarray(a),) for a in actions], [{"n_render": r} for r in n_render]
+        )
+        return [chunk_outcome(r, len(a)) for r, a in zip(rets, actions, strict=True)]
+
+    def sim_state(self, i: int) -> np.ndarray:
+        (state,) = self._call([i], "get_sim_state", [()])
+        return np.asarray(state)
+
+    def planner_env(self, i: int):
+        if self._shadow is None:
+            suite, task_id, env_kwargs = self._shadow_args
+            self._shadow = deps.make_env(suite, task_id, **{**env_kwargs, "cameras": ("agentview",)})
+            self._shadow.reset(options={"init_state_id": 0})
+        self._shadow.set_sim_state(self.sim_state(i))
+        return self._shadow
+
+    def close(self) -> None:
+        self.vec.close()
+        if self._shadow is not None:
+            self._shadow.close()
+
+
+def _index_obs(batched: Any, i: int) -> Any:
+    if isinstance(batched, dict):
+        return {k: _index_obs(v, i) for k, v in batched.items()}
+    if isinstance(batched, tuple | list):
+        return batched[i]
+    return np.asarray(batched)[i]
+
+
+def make_envs(suite: str, task_id: int, num_envs: int, **env_kwargs) -> SerialEnvs | VectorEnvs:
+    if num_envs <= 1:
+        return SerialEnvs.build(suite, task_id, 1, **env_kwargs)
+    return VectorEnvs.build(suite, task_id, num_envs, **env_kwargs)

@@ -1,0 +1,388 @@
+"""Closed-loop LIBERO evaluation: the protocol, the trace schedule, parallel envs, resume.
+
+Protocol (ARCHITECTURE.md "Episode timing"): each episode resets its env to init state k (the env
+does reset -> set_init_state -> 10 settle steps), k runs 0..N-1 in order, the suite's episode limit
+applies, success is the env's `is_success`. The policy runs in action chunks; the env renders only
+the frames the policy (or the planner, or a video) reads. The planner is queried at t = 0 and, with
+`requery_every = K`, at every multiple of K: a chunk is split at a query step so the planner sees
+the frame of exactly that step, as the training labels do.
+
+Outputs in `out_dir`: `run.json` (what was evaluated), `episodes.jsonl` (one line per finished
+episode, append-only: a rerun skips them), `summary.json` and `results.md` (rewritten atomically
+after every task), `videos/`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from . import deps
+from .envbatch import make_envs, state_digest
+from .policies import ObsHistory, build_obs_batch, policy_meta, predict_chunk
+from .records import EpisodeLog, EpisodeRecord, atomic_write_json, read_json
+from .report import write_reports
+from .video import EpisodeVideo
+
+PLANNER_CAMERA = "agentview"  # traces live in the upright agentview frame
+
+
+@dataclass
+class EvalSettings:
+    suite: str = "libero_goal"
+    tasks: list[int] | None = None  # None -> every task of the suite
+    episodes_per_task: int = 50
+    first_init_state: int = 0
+    num_envs: int = 1
+    max_episode_steps: int | None = None  # None -> the suite's limit; 600 -> upstream LIBERO
+    seed: int = 0
+    requery_every: int | None = None  # None -> one query per episode (at t = 0)
+    on_planner_failure: str = "keep_last"  # or "none": no trace until the next good query
+    videos_per_task: int = 2  # the first episodes of each task are recorded
+    video_camera: str = "agentview"
+    render_profile: str = "libero"
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        def fail(key: str, expected: str) -> None:
+            raise ValueError(f"EvalSettings.{key}={getattr(self, key)!r}: expected {expected}")
+
+        if self.episodes_per_task < 1:
+            fail("episodes_per_task", "a positive integer")
+        if self.first_init_state < 0:
+            fail("first_init_state", "an init state index >= 0")
+        if self.num_envs < 1:
+            fail("num_envs", "a positive integer")
+        if self.requery_every is not None and self.requery_every < 1:
+            fail("requery_every", "None or an integer >= 1")
+        if self.on_planner_failure not in ("keep_last", "none"):
+            fail("on_planner_failure", "'keep_last' or 'none'")
+        if self.videos_per_task < 0:
+            fail("videos_per_task", "an integer >= 0")
+        if self.tasks is not None:
+            self.tasks = [int(t) for t in self.tasks]
+
+    @property
+    def limit(self) -> int:
+        return self.max_episode_steps or deps.episode_limit(self.suite)
+
+    def init_state_ids(self) -> list[int]:
+        return list(range(self.first_init_state, self.first_init_state + self.episodes_per_task))
+
+
+def episode_seed(base_seed: int, suite: str, task_id: int, init_state_id: int) -> int:
+    """The seed of one episode: the same for every arm that evaluates this (task, init state)."""
+    blob = f"{base_seed}|{suite}|{task_id}|{init_state_id}".encode()
+    return int.from_bytes(hashlib.sha256(blob).digest()[:4], "little")
+
+
+@dataclass
+class RunInfo:
+    """What is being evaluated; a resumed run must match it exactly."""
+
+    policy: dict[str, Any]
+    planner: dict[str, Any] | None
+    settings: dict[str, Any]
+    checkpoint: str | None = None
+    label: str | None = None  # e.g. "DP" / "DP+trace" in compare tables
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+# Settings that may change between a run and its resumption without changing any result.
+_RESUME_FREE = {"tasks", "episodes_per_task", "num_envs", "videos_per_task", "device"}
+
+
+def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
+    path = out_dir / "run.json"
+    if not path.exists():
+        atomic_write_json(path, run)
+        return
+    old = read_json(path)
+    strip = lambda r: {  # noqa: E731
+        **r,
+        "settings": {k: v for k, v in r["settings"].items() if k not in _RESUME_FREE},
+        "extra": {},
+    }
+    a, b = strip(old), strip(json.loads(json.dumps(run)))
+    if a != b:
+        diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        raise ValueError(
+            f"{path}: this output directory holds a different evaluation (differs in {diff}); "
+            f"use a new out_dir or delete it to start over"
+        )
+
+
+def planner_identity(planner) -> dict[str, Any] | None:
+    if planner is None:
+        return None
+    try:
+        return json.loads(json.dumps(planner.identity(), default=str))
+    except AttributeError:
+        return {"name": getattr(planner, "name", type(planner).__name__)}
+
+
+def evaluate(
+    policy,
+    planner,
+    settings: EvalSettings,
+    out_dir: str | Path,
+    checkpoint: str | None = None,
+    label: str | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate `policy` (with `planner` traces if the policy reads traces); returns the summary."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = policy_meta(policy)
+    if meta.uses_trace and planner is None:
+        raise ValueError(f"the policy reads traces (trace_mode={meta.trace_mode!r}) but no planner was given")
+    if not meta.uses_trace:
+        planner = None  # a trace-free arm never queries: its cost and counters stay clean
+    run = RunInfo(
+        policy=asdict(meta),
+        planner=planner_identity(planner),
+        settings={**asdict(settings), "limit": settings.limit},
+        checkpoint=checkpoint,
+        label=label,
+    ).to_dict()
+    _check_resume(out_dir, run)
+    log = EpisodeLog(out_dir / "episodes.jsonl")
+    tasks = settings.tasks if settings.tasks is not None else list(range(deps.num_tasks(settings.suite)))
+    ids = settings.init_state_ids()
+    todo = sum(1 for t in tasks for k in ids if not log.done(settings.suite, t, k))
+    bar = tqdm(total=len(tasks) * len(ids), initial=len(tasks) * len(ids) - todo, desc=f"eval {settings.suite}",
+               unit="ep", disable=not progress)
+    try:
+        for task_id in tasks:
+            pending = [k for k in ids if not log.done(settings.suite, task_id, k)]
+            if pending:
+                TaskRunner(policy, meta, planner, settings, task_id, out_dir).run(pending, log, bar)
+            write_reports(out_dir, run, log.records())
+    finally:
+        bar.close()
+    return write_reports(out_dir, run, log.records())
+
+
+class TaskRunner:
+    """Runs the pending episodes of one task, `num_envs` at a time, on one set of envs."""
+
+    def __init__(self, policy, meta, planner, settings: EvalSettings, task_id: int, out_dir: Path):
+        self.policy, self.meta, self.planner, self.s = policy, meta, planner, settings
+        self.task_id = task_id
+        self.spec = deps.task_spec(settings.suite, task_id)
+        self.out_dir = out_dir
+        cams = list(meta.cameras)
+        for extra in ([PLANNER_CAMERA] if planner is not None else []) + (
+            [settings.video_camera] if settings.videos_per_task else []
+        ):
+            if extra not in cams:
+                cams.append(extra)
+        self.env_kwargs = {
+            "cameras": tuple(cams),
+            "resolution": meta.resolution,
+            "render_profile": settings.render_profile,
+            "max_episode_steps": settings.max_episode_steps,
+        }
+        self.needs_env = planner is not None and deps.planner_needs_env(planner)
+
+    def run(self, pending: Sequence[int], log: EpisodeLog, bar) -> None:
+        n = min(self.s.num_envs, len(pending))
+        envs = make_envs(self.s.suite, self.task_id, n, **self.env_kwargs)
+        try:
+            for start in range(0, len(pending), n):
+                for rec in self.run_batch(envs, list(pending[start : start + n])):
+                    log.append(rec)
+                    bar.update(1)
+        finally:
+            envs.close()
+
+    # -- one batch of episodes in lockstep -------------------------------------------------
+    def run_batch(self, envs, init_ids: list[int]) -> list[EpisodeRecord]:
+        s, meta = self.s, self.meta
+        b = len(init_ids)
+        idx = list(range(b))
+        seeds = [episode_seed(s.seed, s.suite, self.task_id, k) for k in init_ids]
+        _seed_policy(seeds[0])
+        self.policy.reset()
+        t0 = time.perf_counter()
+        histories = [ObsHistory(meta.n_obs_steps, meta.cameras) for _ in idx]
+        first_obs, env_ids, digests = [], [], []
+        for i, k in zip(idx, init_ids, strict=True):
+            obs, info = envs.reset(i, k, seeds[i])
+            histories[i].reset(obs)
+            first_obs.append(obs)
+            env_ids.append(info.get("init_state_id"))
+            digests.append(state_digest(envs.sim_state(i)))
+        instruction = first_obs[0].get("instruction") or self.spec.language
+        videos = [
+            EpisodeVideo(self.out_dir / "videos", s.suite, self.task_id, k, s.video_camera)
+            if k - s.first_init_state < s.videos_per_task
+            else None
+            for k in init_ids
+        ]
+        trackers = [self._tracker() for _ in idx]
+        last_frame = [obs for obs in first_obs]
+        active = [True] * b
+        outcome: list[dict[str, Any]] = [{"success": False, "length": s.limit, "sim_error": None} for _ in idx]
+        t = 0
+        self._query(envs, trackers, last_frame, [i for i in idx if active[i]], init_ids, t, instruction)
+        for i in idx:
+            if videos[i]:
+                videos[i].add(first_obs[i], trackers[i].current())
+        while any(active):
+            traces, valid = self._held_traces(trackers)
+            batch = build_obs_batch(histories, [instruction] * b, traces, valid)
+            chunk = predict_chunk(self.policy, batch)[:, : meta.n_action_steps]
+            n = chunk.shape[1]
+            for a, z in self._segments(t, n):
+                run_idx = [i for i in idx if active[i]]
+                if not run_idx:
+                    break
+                renders = [
+                    (z - a) if videos[i] else self._n_render(t, n, a, z) for i in run_idx
+                ]
+                results = envs.execute_chunks(run_idx, [chunk[i, a - t : z - t] for i in run_idx], renders)
+                for i, res in zip(run_idx, results, strict=True):
+                    for frame in res.frames:
+                        histories[i].push(frame)
+                        if videos[i]:
+                            videos[i].add(frame, trackers[i].current())
+                    if res.frames:
+                        last_frame[i] = res.frames[-1]
+                    if res.done:
+                        active[i] = False
+                        outcome[i] = {
+                            "success": bool(res.info.get("is_success", False)),
+                            "length": int(res.info.get("step", a + res.steps)),
+                            "sim_error": res.info.get("sim_error"),
+                        }
+                still = [i for i in run_idx if active[i]]
+                if still and z < t + n:  # a mid-chunk query step
+                    self._query(envs, trackers, last_frame, still, init_ids, z, instruction)
+            t += n
+            still = [i for i in idx if active[i]]
+            if still and trackers[still[0]].needs_query(t):
+                self._query(envs, trackers, last_frame, still, init_ids, t, instruction)
+        wall = (time.perf_counter() - t0) / b
+        records = []
+        for i, k in enumerate(init_ids):
+            st = trackers[i].stats
+            video_path = videos[i].close(outcome[i]["success"]) if videos[i] else None
+            records.append(
+                EpisodeRecord(
+                    suite=s.suite,
+                    task_id=self.task_id,
+                    task_name=self.spec.name,
+                    init_state_id=k,
+                    seed=seeds[i],
+                    success=outcome[i]["success"],
+                    length=outcome[i]["length"],
+                    limit=s.limit,
+                    sim_error=outcome[i]["sim_error"],
+                    planner_queries=st.queries,
+                    planner_failures=st.num_failures,
+                    planner_latency_s=st.latency_sum_s,
+                    planner_failure_kinds={kk: v for kk, v in st.failures.items() if v},
+                    trace_error_px=_mean_trace_error(trackers[i]),
+                    start_state_sha1=digests[i],
+                    env_init_state_id=None if env_ids[i] is None else int(env_ids[i]),
+                    video=None if video_path is None else str(video_path.relative_to(self.out_dir)),
+                    wall_s=wall,
+                )
+            )
+        return records
+
+    # -- trace schedule ---------------------------------------------------------------------
+    def _tracker(self):
+        from tracepolicy.planners.schedule import EpisodeTraceTracker, TraceSchedule
+
+        tracker = EpisodeTraceTracker(TraceSchedule(self.s.requery_every), self.s.on_planner_failure)
+        tracker.trace_errors = []
+        return tracker
+
+    def _segments(self, t: int, n: int) -> list[tuple[int, int]]:
+        """Split the chunk [t, t+n) at the query steps strictly inside it."""
+        cuts = [t]
+        if self.planner is not None and self.s.requery_every:
+            k = self.s.requery_every
+            cuts += [q for q in range(t + 1, t + n) if q % k == 0]
+        cuts.append(t + n)
+        return list(zip(cuts[:-1], cuts[1:], strict=False))
+
+    def _n_render(self, t: int, n: int, a: int, z: int) -> int:
+        """Frames to render in segment [a, z) of chunk [t, t+n): the ones the policy or planner reads.
+
+        After action s the env shows obs(s+1); the next chunk reads obs(t+n-n_obs+1 .. t+n) and a
+        query at z reads obs(z).
+        """
+        need_from = t + n - self.meta.n_obs_steps + 1
+        policy_frames = max(0, z - max(a + 1, need_from) + 1)
+        query_frame = 1 if (z < t + n) else 0
+        return max(policy_frames, query_frame)
+
+    def _held_traces(self, trackers) -> tuple[np.ndarray, np.ndarray]:
+        traces = np.zeros((len(trackers), 8, 2), np.float32)
+        valid = np.zeros(len(trackers), bool)
+        for i, tr in enumerate(trackers):
+            cur = tr.current()
+            if cur is not None and cur.valid:
+                traces[i], valid[i] = cur.points, True
+        return traces, valid
+
+    def _query(self, envs, trackers, frames, idx, init_ids, step, instruction) -> None:
+        if self.planner is None or not idx:
+            return
+        requests, saved = [], {}
+        for i in idx:
+            env = None
+            if self.needs_env:
+                env = envs.planner_env(i)
+                saved[i] = (env, np.asarray(env.get_sim_state()).copy())
+            ctx = deps.plan_context(env, self.s.suite, self.task_id, init_ids[i], step)
+            requests.append(deps.plan_request(frames[i]["images"][PLANNER_CAMERA], instruction, ctx))
+        if self.needs_env:  # privileged planners see one env at a time (and may move it)
+            answers = []
+            for i, req in zip(idx, requests, strict=True):
+                answers.append(self._safe_batch([req])[0])
+                env, state = saved[i]
+                env.set_sim_state(state)
+        else:
+            answers = self._safe_batch(requests)
+        for i, trace in zip(idx, answers, strict=True):
+            trackers[i].update(step, trace)
+            err = trace.meta.get("trace_error_px") if trace.meta else None
+            if err is not None:
+                trackers[i].trace_errors.append(float(err))
+
+    def _safe_batch(self, requests):
+        try:
+            return self.planner.plan_batch(requests)
+        except Exception as exc:  # a broken planner never ends a rollout: counted as failures
+            return [deps.failed_trace("error", error=f"{type(exc).__name__}: {exc}") for _ in requests]
+
+
+def _mean_trace_error(tracker) -> float | None:
+    errs = getattr(tracker, "trace_errors", [])
+    return float(np.mean(errs)) if errs else None
+
+
+def _seed_policy(seed: int) -> None:
+    """Diffusion sampling noise is seeded per episode batch, identically in every arm."""
+    np.random.seed(seed % 2**32)
+    try:
+        import torch
+
+        torch.manual_seed(seed)
+    except ImportError:  # pragma: no cover
+        pass

@@ -1,0 +1,121 @@
+"""Finished episodes as an append-only JSONL log, and atomic writes for everything else.
+
+The log is what makes an evaluation resumable: an episode is appended (and fsynced) only once it
+has finished, so a rerun skips exactly the episodes that are in the log and runs the rest. A torn
+last line from a killed process is ignored (that episode simply runs again).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class EpisodeRecord:
+    suite: str
+    task_id: int
+    task_name: str
+    init_state_id: int
+    seed: int
+    success: bool
+    length: int  # policy steps taken (settle steps excluded)
+    limit: int
+    sim_error: str | None = None
+    planner_queries: int = 0
+    planner_failures: int = 0
+    planner_latency_s: float = 0.0
+    planner_failure_kinds: dict[str, int] = field(default_factory=dict)
+    trace_error_px: float | None = None  # mean point error vs the clean trace (corrupted planners)
+    start_state_sha1: str | None = None  # digest of the sim state at t = 0 (after settling)
+    env_init_state_id: int | None = None  # what the env itself reported in info["init_state_id"]
+    video: str | None = None
+    wall_s: float = 0.0
+
+    def key(self) -> tuple[str, int, int]:
+        return (self.suite, self.task_id, self.init_state_id)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+
+
+class EpisodeLog:
+    """`episodes.jsonl` of one run: load finished episodes, append new ones durably."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.episodes: dict[tuple[str, int, int], dict[str, Any]] = {}
+        if self.path.exists():
+            self._load()
+
+    def _load(self) -> None:
+        lines = self.path.read_text().splitlines()
+        good = []
+        for lineno, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                if lineno == len(lines):  # torn write of a killed run: rerun that episode
+                    break
+                raise ValueError(f"{self.path}:{lineno}: corrupt episode record") from None
+            key = (rec["suite"], int(rec["task_id"]), int(rec["init_state_id"]))
+            if key in self.episodes:
+                raise ValueError(f"{self.path}:{lineno}: episode {key} recorded twice")
+            self.episodes[key] = rec
+            good.append(line)
+        if len(good) != sum(1 for ln in lines if ln.strip()):
+            # Drop the torn tail so the next append starts on a clean line.
+            atomic_write_text(self.path, "".join(g + "\n" for g in good))
+
+    def done(self, suite: str, task_id: int, init_state_id: int) -> bool:
+        return (suite, task_id, init_state_id) in self.episodes
+
+    def append(self, record: EpisodeRecord) -> None:
+        key = record.key()
+        if key in self.episodes:
+            raise ValueError(f"{self.path}: episode {key} is already recorded")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        line = json.dumps(record.to_dict())
+        with open(self.path, "a") as f:
+            f.write(line + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        self.episodes[key] = record.to_dict()
+
+    def records(self) -> list[dict[str, Any]]:
+        return sorted(self.episodes.values(), key=lambda r: (r["suite"], r["task_id"], r["init_state_id"]))

@@ -1,0 +1,78 @@
+"""summary.json and results.md of one run, rebuilt from its episode log."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+from .records import atomic_write_json, atomic_write_text
+from .stats import summarize_episodes
+
+
+def build_summary(run: dict[str, Any], episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    by_task: dict[tuple[str, int], list[dict]] = defaultdict(list)
+    by_suite: dict[str, list[dict]] = defaultdict(list)
+    for e in episodes:
+        by_task[(e["suite"], e["task_id"])].append(e)
+        by_suite[e["suite"]].append(e)
+    tasks = []
+    for (suite, task_id), eps in sorted(by_task.items()):
+        eps = sorted(eps, key=lambda e: e["init_state_id"])
+        tasks.append(
+            {
+                "suite": suite,
+                "task_id": task_id,
+                "task_name": eps[0]["task_name"],
+                **summarize_episodes(eps),
+                "init_state_ids": [e["init_state_id"] for e in eps],
+                "seeds": [e["seed"] for e in eps],
+                "videos": [e["video"] for e in eps if e.get("video")],
+            }
+        )
+    suites = {suite: summarize_episodes(eps) for suite, eps in sorted(by_suite.items())}
+    return {"run": run, "suites": suites, "tasks": tasks, "num_episodes": len(episodes)}
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def _ci(ci: list[float]) -> str:
+    return f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+
+def markdown_table(summary: dict[str, Any]) -> str:
+    run = summary["run"]
+    title = run.get("label") or (run.get("checkpoint") or "policy")
+    planner = (run.get("planner") or {}).get("name", "none")
+    lines = [
+        f"# Evaluation: {title}",
+        "",
+        f"planner: `{planner}`, trace mode: `{run['policy']['trace_mode']}`, "
+        f"episode limit: {run['settings']['limit']}, seed: {run['settings']['seed']}, "
+        f"re-query every: {run['settings']['requery_every'] or 'never'}",
+        "",
+        "| suite | task | success % | 95% CI | n | mean length | planner queries | planner failures | sim errors |",
+        "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for t in summary["tasks"]:
+        ml = "-" if t["mean_length"] is None else f"{t['mean_length']:.0f}"
+        lines.append(
+            f"| {t['suite']} | {t['task_id']}: {t['task_name']} | {_pct(t['success_rate'])} | {_ci(t['ci95'])} "
+            f"| {t['episodes']} | {ml} | {t['planner_queries']} | {t['planner_failures']} | {t['sim_errors']} |"
+        )
+    for suite, s in summary["suites"].items():
+        ml = "-" if s["mean_length"] is None else f"{s['mean_length']:.0f}"
+        lines.append(
+            f"| **{suite}** | all | **{_pct(s['success_rate'])}** | {_ci(s['ci95'])} | {s['episodes']} | {ml} "
+            f"| {s['planner_queries']} | {s['planner_failures']} | {s['sim_errors']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_reports(out_dir: Path, run: dict[str, Any], episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    summary = build_summary(run, episodes)
+    atomic_write_json(Path(out_dir) / "summary.json", summary)
+    atomic_write_text(Path(out_dir) / "results.md", markdown_table(summary))
+    return summary

@@ -1,0 +1,64 @@
+"""Success rates with Wilson score intervals, and the per-task / per-suite aggregates of a run."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Any
+
+Z_95 = 1.959963984540054  # two-sided 95% normal quantile
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion; (0, 1) when there are no trials.
+
+    Unlike the normal approximation it stays inside [0, 1] and is not degenerate at 0/n or n/n,
+    which matters for the small per-task counts of LIBERO (50 episodes).
+    """
+    if n < 0 or successes < 0 or successes > n:
+        raise ValueError(f"wilson_interval: need 0 <= successes <= n, got successes={successes}, n={n}")
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
+
+
+def rate_summary(successes: int, n: int) -> dict[str, Any]:
+    lo, hi = wilson_interval(successes, n)
+    return {
+        "successes": int(successes),
+        "episodes": int(n),
+        "success_rate": successes / n if n else None,
+        "ci95": [lo, hi],
+    }
+
+
+def summarize_episodes(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
+    """Aggregate episode records (see records.EpisodeRecord) of one task or one suite."""
+    episodes = list(episodes)
+    n = len(episodes)
+    wins = sum(1 for e in episodes if e["success"])
+    lengths = [e["length"] for e in episodes]
+    success_lengths = [e["length"] for e in episodes if e["success"]]
+    queries = sum(e.get("planner_queries", 0) for e in episodes)
+    latency = sum(e.get("planner_latency_s", 0.0) for e in episodes)
+    out = rate_summary(wins, n)
+    out.update(
+        {
+            "mean_length": sum(lengths) / n if n else None,
+            "mean_success_length": (
+                sum(success_lengths) / len(success_lengths) if success_lengths else None
+            ),
+            "planner_queries": queries,
+            "planner_failures": sum(e.get("planner_failures", 0) for e in episodes),
+            "planner_mean_latency_s": latency / queries if queries else None,
+            "sim_errors": sum(1 for e in episodes if e.get("sim_error")),
+            "wall_s": sum(e.get("wall_s", 0.0) for e in episodes),
+        }
+    )
+    return out

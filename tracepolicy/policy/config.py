@@ -1,0 +1,186 @@
+"""`PolicyConfig`: every number that fixes what the trace-conditioned Diffusion Policy computes.
+
+A plain dataclass so it works as a hydra structured-config node (`OmegaConf.structured(PolicyConfig)`);
+`OmegaConf.to_object(node)` builds the dataclass and so runs the validation in `__post_init__`.
+A checkpoint stores `to_dict()` as JSON, which makes it self-describing (the instruction vocabulary is
+part of the config for that reason).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+TRACE_MODES = ("none", "tokens", "raster", "overlay")
+LANGUAGE_MODES = ("learned", "sentence", "none")
+BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
+PREDICTION_TYPES = ("epsilon", "sample")
+
+# The presets' model dimensions; configs/preset/*.yaml mirror these (benchmarks/bench_policy.py
+# measures them). `cpu` is sized so a full libero_goal run trains in < 90 min on 2 cores.
+PRESET_POLICY_DIMS: dict[str, dict[str, Any]] = {
+    "smoke": {
+        "image_size": 32,
+        "down_dims": [16, 32],
+        "n_groups": 4,
+        "diffusion_step_embed_dim": 16,
+        "encoder_widths": [8, 8, 16, 16],
+        "spatial_softmax_keypoints": 8,
+        "encoder_feature_dim": 16,
+        "condition_dim": 16,
+    },
+    "cpu": {
+        "image_size": 64,
+        "down_dims": [64, 128, 256],
+        "n_groups": 8,
+        "diffusion_step_embed_dim": 64,
+        "encoder_widths": [16, 32, 64, 128],
+        "spatial_softmax_keypoints": 32,
+        "encoder_feature_dim": 64,
+        "condition_dim": 64,
+    },
+    "paper": {
+        "image_size": 128,
+        "down_dims": [256, 512, 1024],
+        "n_groups": 8,
+        "diffusion_step_embed_dim": 128,
+        "encoder_widths": [64, 128, 256, 512],
+        "spatial_softmax_keypoints": 32,
+        "encoder_feature_dim": 64,
+        "condition_dim": 64,
+    },
+}
+
+
+@dataclass
+class PolicyConfig:
+    # Observation.
+    cameras: list[str] = field(default_factory=lambda: ["agentview", "robot0_eye_in_hand"])
+    trace_camera: str = "agentview"  # the camera the trace is drawn in (raster/overlay)
+    image_size: int = 128  # policy resolution (square); other input sizes are resized to it
+    crop_ratio: float = 0.9  # random crop in training, centre crop at eval; 1.0 disables
+    n_obs_steps: int = 2
+    horizon: int = 16
+    n_action_steps: int = 8
+    action_dim: int = 7
+    state_dim: int = 8
+
+    # 1-D conditional UNet.
+    down_dims: list[int] = field(default_factory=lambda: [256, 512, 1024])
+    kernel_size: int = 5
+    n_groups: int = 8
+    diffusion_step_embed_dim: int = 128
+    film_scale: bool = True  # FiLM scale + bias (bias only when False)
+
+    # Per-camera ResNet-18-style encoder: stem width = encoder_widths[0], one stage per width.
+    encoder_widths: list[int] = field(default_factory=lambda: [64, 128, 256, 512])
+    encoder_blocks_per_stage: int = 2
+    encoder_group_size: int = 16  # GroupNorm groups = channels // group_size (at least 1)
+    spatial_softmax_keypoints: int = 32
+    encoder_feature_dim: int = 64
+
+    # Trace conditioning.
+    trace_mode: str = "none"
+    trace_points: int = 8
+    condition_dim: int = 64  # width of the trace-token and language embeddings
+    trace_raster_channels: int = 1  # 1: time code only; 2: coverage + time code
+    trace_raster_width: float = 1.5  # line width in policy-resolution pixels
+    trace_overlay_alpha: float = 1.0
+
+    # Language conditioning.
+    language: str = "learned"
+    instructions: list[str] = field(default_factory=list)
+    sentence_model: str = "sentence-transformers/all-MiniLM-L6-v2"
+
+    # Diffusion.
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 10
+    beta_schedule: str = "squaredcos_cap_v2"
+    beta_start: float = 0.0001
+    beta_end: float = 0.02
+    prediction_type: str = "epsilon"
+    clip_sample: bool = True
+    clip_sample_range: float = 1.0
+    mask_loss_for_padding: bool = False  # DP's default: padded (repeated) actions are targets too
+
+    def __post_init__(self) -> None:
+        def fail(key: str, value: Any, expected: str) -> None:
+            raise ValueError(f"PolicyConfig.{key}={value!r}: expected {expected}")
+
+        self.cameras = list(self.cameras)
+        self.down_dims = [int(d) for d in self.down_dims]
+        self.encoder_widths = [int(w) for w in self.encoder_widths]
+        self.instructions = [str(s) for s in self.instructions]
+        if not self.cameras or len(set(self.cameras)) != len(self.cameras):
+            fail("cameras", self.cameras, "a non-empty list of distinct camera names")
+        if self.trace_mode not in TRACE_MODES:
+            fail("trace_mode", self.trace_mode, f"one of {TRACE_MODES}")
+        if self.trace_mode in ("raster", "overlay") and self.trace_camera not in self.cameras:
+            fail("trace_camera", self.trace_camera, f"one of cameras {self.cameras}")
+        if self.language not in LANGUAGE_MODES:
+            fail("language", self.language, f"one of {LANGUAGE_MODES}")
+        if self.language != "none" and not self.instructions:
+            fail("instructions", self.instructions, "the instruction vocabulary (non-empty list)")
+        if len(set(self.instructions)) != len(self.instructions):
+            fail("instructions", self.instructions, "distinct instructions")
+        if self.beta_schedule not in BETA_SCHEDULES:
+            fail("beta_schedule", self.beta_schedule, f"one of {BETA_SCHEDULES}")
+        if self.prediction_type not in PREDICTION_TYPES:
+            fail("prediction_type", self.prediction_type, f"one of {PREDICTION_TYPES}")
+        if not 0.0 < self.crop_ratio <= 1.0:
+            fail("crop_ratio", self.crop_ratio, "a ratio in (0, 1]")
+        if self.image_size < 8:
+            fail("image_size", self.image_size, "at least 8 pixels")
+        for key in ("n_obs_steps", "horizon", "n_action_steps", "action_dim", "state_dim"):
+            if getattr(self, key) < 1:
+                fail(key, getattr(self, key), "a positive integer")
+        if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
+            fail(
+                "n_action_steps",
+                self.n_action_steps,
+                f"<= horizon - n_obs_steps + 1 = {self.horizon - self.n_obs_steps + 1}",
+            )
+        if not self.down_dims or self.horizon % (2 ** (len(self.down_dims) - 1)) != 0:
+            fail("horizon", self.horizon, f"a multiple of 2**(len(down_dims)-1) for {self.down_dims}")
+        if any(d % self.n_groups for d in self.down_dims):
+            fail("down_dims", self.down_dims, f"multiples of n_groups={self.n_groups}")
+        if self.kernel_size % 2 != 1:
+            fail("kernel_size", self.kernel_size, "an odd integer")
+        if self.diffusion_step_embed_dim % 2 or self.diffusion_step_embed_dim < 4:
+            fail("diffusion_step_embed_dim", self.diffusion_step_embed_dim, "an even integer >= 4")
+        if not self.encoder_widths or min(self.encoder_widths) < 1:
+            fail("encoder_widths", self.encoder_widths, "a non-empty list of positive widths")
+        if self.trace_raster_channels not in (1, 2):
+            fail("trace_raster_channels", self.trace_raster_channels, "1 or 2")
+        if self.trace_raster_width <= 0:
+            fail("trace_raster_width", self.trace_raster_width, "a positive width in pixels")
+        if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
+            fail("num_inference_steps", self.num_inference_steps, "in [1, num_train_timesteps]")
+
+    @property
+    def crop_size(self) -> int:
+        return max(1, int(self.image_size * self.crop_ratio))
+
+    def camera_channels(self, camera: str) -> int:
+        """Input channels of a camera's encoder (raster mode adds channels to the trace camera)."""
+        if self.trace_mode == "raster" and camera == self.trace_camera:
+            return 3 + self.trace_raster_channels
+        return 3
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PolicyConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"PolicyConfig: unknown keys {unknown}; known keys are {sorted(known)}")
+        return cls(**data)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> PolicyConfig:
+        if name not in PRESET_POLICY_DIMS:
+            raise ValueError(f"unknown policy preset {name!r}; expected one of {list(PRESET_POLICY_DIMS)}")
+        return cls(**{**PRESET_POLICY_DIMS[name], **overrides})

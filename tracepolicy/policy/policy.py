@@ -1,0 +1,262 @@
+"""`TracePolicy`: a Diffusion Policy over (images, state, instruction, 8-point trace).
+
+Batch keys (ARCHITECTURE.md): `images.{camera}` uint8 (B, n_obs, H, W, 3), `state` (B, n_obs, 8),
+`action` (B, horizon, 7), `action_is_pad` (B, horizon), `trace` (B, 8, 2) normalised, `trace_valid` (B,),
+`instruction` (list of str). Values arrive in env units; the policy normalises them itself.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import Tensor, nn
+
+from tracepolicy.policy.config import PolicyConfig
+from tracepolicy.policy.encoder import ImageEncoder
+from tracepolicy.policy.language import InstructionEncoder
+from tracepolicy.policy.normalizer import MinMaxNormalizer
+from tracepolicy.policy.trace_conditioning import (
+    TraceTokenEncoder,
+    draw_trace_maps,
+    normalised_to_crop_pixels,
+    overlay_rgb,
+    raster_channels,
+    resize_images,
+)
+from tracepolicy.policy.unet import ConditionalUnet1d
+
+
+class TracePolicy(nn.Module):
+    def __init__(self, cfg: PolicyConfig, stats: Mapping[str, Any] | None = None):
+        super().__init__()
+        self.cfg = cfg
+        self.normalizer = MinMaxNormalizer({"action": cfg.action_dim, "state": cfg.state_dim}, stats)
+        self.encoders = nn.ModuleDict(
+            {
+                cam: ImageEncoder(
+                    cfg.camera_channels(cam),
+                    cfg.encoder_widths,
+                    cfg.encoder_blocks_per_stage,
+                    cfg.encoder_group_size,
+                    cfg.spatial_softmax_keypoints,
+                    cfg.encoder_feature_dim,
+                )
+                for cam in cfg.cameras
+            }
+        ).to(memory_format=torch.channels_last)
+        self.trace_tokens = (
+            TraceTokenEncoder(cfg.trace_points, cfg.condition_dim)
+            if cfg.trace_mode == "tokens"
+            else None
+        )
+        self.language = InstructionEncoder(
+            cfg.language, cfg.instructions, cfg.condition_dim, cfg.sentence_model
+        )
+        per_step = cfg.state_dim + len(cfg.cameras) * cfg.encoder_feature_dim
+        global_cond_dim = cfg.n_obs_steps * per_step + self.language.dim
+        if self.trace_tokens is not None:
+            global_cond_dim += cfg.condition_dim
+        self.unet = ConditionalUnet1d(
+            cfg.action_dim,
+            global_cond_dim,
+            cfg.down_dims,
+            cfg.kernel_size,
+            cfg.n_groups,
+            cfg.diffusion_step_embed_dim,
+            cfg.film_scale,
+        )
+        scheduler_kwargs = dict(
+            num_train_timesteps=cfg.num_train_timesteps,
+            beta_start=cfg.beta_start,
+            beta_end=cfg.beta_end,
+            beta_schedule=cfg.beta_schedule,
+            clip_sample=cfg.clip_sample,
+            clip_sample_range=cfg.clip_sample_range,
+            prediction_type=cfg.prediction_type,
+        )
+        self.train_scheduler = DDPMScheduler(**scheduler_kwargs)
+        self.sample_scheduler = DDIMScheduler(**scheduler_kwargs)
+        self.inference_count = 0  # chunks predicted since construction (tests, logging)
+        self.reset()
+
+    # ----- observation encoding -----
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    def _camera_input(self, cam: str, batch: Mapping[str, Any], random_crop: bool) -> Tensor:
+        """uint8 (B, S, H, W, 3) -> resized, cropped, trace-drawn float (B*S, C, crop, crop), NHWC."""
+        cfg = self.cfg
+        key = f"images.{cam}"
+        images = _tensor(batch, key, self.device)
+        if images.ndim != 5 or images.shape[1] != cfg.n_obs_steps or images.shape[-1] != 3:
+            raise ValueError(
+                f"batch[{key!r}]: expected uint8 (B, {cfg.n_obs_steps}, H, W, 3), got {tuple(images.shape)}"
+            )
+        b, s, h, w, _ = images.shape
+        x = images.reshape(b * s, h, w, 3)
+        size, crop = cfg.image_size, cfg.crop_size
+        if (h, w) != (size, size):
+            x = resize_images(x.permute(0, 3, 1, 2).float(), size).permute(0, 2, 3, 1)
+        if random_crop:
+            offsets = torch.randint(0, size - crop + 1, (b * s, 2), device=x.device)
+        else:
+            offsets = torch.full((b * s, 2), (size - crop) // 2, device=x.device)
+        # Gather crop windows (per image offsets) straight from NHWC: the result is channels_last.
+        span = torch.arange(crop, device=x.device)
+        rows = (offsets[:, 0:1] + span)[:, :, None]
+        cols = (offsets[:, 1:2] + span)[:, None, :]
+        x = x[torch.arange(b * s, device=x.device)[:, None, None], rows, cols]
+        x = x.permute(0, 3, 1, 2).float() / 255.0
+
+        if cam == cfg.trace_camera and cfg.trace_mode in ("raster", "overlay"):
+            points, valid = self._trace(batch, b)
+            points = points.repeat_interleave(s, 0)
+            pixels = normalised_to_crop_pixels(points, size, offsets.flip(1))
+            coverage, fraction = draw_trace_maps(
+                pixels, valid.repeat_interleave(s, 0), crop, crop, cfg.trace_raster_width
+            )
+            if cfg.trace_mode == "overlay":
+                x = overlay_rgb(x, coverage, fraction, cfg.trace_overlay_alpha)
+                x = x * 2.0 - 1.0
+            else:
+                raster = raster_channels(coverage, fraction, cfg.trace_raster_channels)
+                x = torch.cat([x * 2.0 - 1.0, raster], dim=1)
+        else:
+            x = x * 2.0 - 1.0
+        return x.contiguous(memory_format=torch.channels_last)
+
+    def _trace(self, batch: Mapping[str, Any], b: int) -> tuple[Tensor, Tensor]:
+        points = _tensor(batch, "trace", self.device).float()
+        if points.shape != (b, self.cfg.trace_points, 2):
+            raise ValueError(
+                f"batch['trace']: expected normalised (B, {self.cfg.trace_points}, 2), got {tuple(points.shape)}"
+            )
+        valid = batch.get("trace_valid")
+        valid = torch.ones(b, dtype=torch.bool) if valid is None else torch.as_tensor(valid)
+        valid = valid.to(self.device).bool().reshape(b)
+        # A missing trace may carry NaNs: draw / embed nothing from it.
+        points = torch.where(valid[:, None, None], points, torch.zeros_like(points))
+        return torch.nan_to_num(points), valid
+
+    def global_condition(self, batch: Mapping[str, Any], random_crop: bool = False) -> Tensor:
+        cfg = self.cfg
+        state = _tensor(batch, "state", self.device).float()
+        if state.ndim != 3 or state.shape[1:] != (cfg.n_obs_steps, cfg.state_dim):
+            raise ValueError(
+                f"batch['state']: expected (B, {cfg.n_obs_steps}, {cfg.state_dim}), got {tuple(state.shape)}"
+            )
+        b = state.shape[0]
+        per_step = [self.normalizer.normalize("state", state)]
+        for cam, encoder in self.encoders.items():
+            per_step.append(encoder(self._camera_input(cam, batch, random_crop)).reshape(b, -1, encoder.out.out_features))
+        parts = [torch.cat(per_step, dim=-1).flatten(1)]
+        if self.trace_tokens is not None:
+            parts.append(self.trace_tokens(*self._trace(batch, b)))
+        if self.language.mode != "none":
+            if "instruction" not in batch:
+                raise KeyError("batch['instruction']: missing (a list of B instruction strings)")
+            parts.append(self.language(list(batch["instruction"]), self.device))
+        return torch.cat(parts, dim=-1)
+
+    # ----- training -----
+    def compute_loss(self, batch: Mapping[str, Any]) -> Tensor:
+        cfg = self.cfg
+        cond = self.global_condition(batch, random_crop=self.training and cfg.crop_ratio < 1.0)
+        action = _tensor(batch, "action", self.device).float()
+        if action.shape[1:] != (cfg.horizon, cfg.action_dim):
+            raise ValueError(
+                f"batch['action']: expected (B, {cfg.horizon}, {cfg.action_dim}), got {tuple(action.shape)}"
+            )
+        target_action = self.normalizer.normalize("action", action)
+        noise = torch.randn_like(target_action)
+        steps = torch.randint(0, cfg.num_train_timesteps, (action.shape[0],), device=action.device)
+        noisy = self.train_scheduler.add_noise(target_action, noise, steps)
+        prediction = self.unet(noisy, steps, global_cond=cond)
+        target = noise if cfg.prediction_type == "epsilon" else target_action
+        loss = F.mse_loss(prediction, target, reduction="none")
+        if cfg.mask_loss_for_padding and "action_is_pad" in batch:
+            keep = ~_tensor(batch, "action_is_pad", self.device).bool()
+            return (loss * keep[..., None]).sum() / (keep.sum() * cfg.action_dim).clamp_min(1)
+        return loss.mean()
+
+    # ----- inference -----
+    @torch.inference_mode()
+    def predict_action_chunk(
+        self, obs_batch: Mapping[str, Any], generator: torch.Generator | None = None
+    ) -> Tensor:
+        """-> (B, n_action_steps, action_dim) in env units (DDIM, centre crop)."""
+        cfg = self.cfg
+        global_film = self.unet.global_film(self.global_condition(obs_batch, random_crop=False))
+        b = global_film.shape[0]
+        sample = torch.randn(
+            (b, cfg.horizon, cfg.action_dim), generator=generator, device=self.device
+        )
+        scheduler = self.sample_scheduler
+        scheduler.set_timesteps(cfg.num_inference_steps, device=self.device)
+        for t in scheduler.timesteps:
+            steps = t.expand(b)
+            prediction = self.unet(sample, steps, global_film=global_film)
+            sample = scheduler.step(prediction, t, sample, generator=generator).prev_sample
+        self.inference_count += 1
+        start = cfg.n_obs_steps - 1
+        chunk = sample[:, start : start + cfg.n_action_steps]
+        return self.normalizer.unnormalize("action", chunk)
+
+    def reset(self) -> None:
+        """Forget the observation history and the queued actions (call at every episode start)."""
+        self._history: deque[dict[str, Any]] = deque(maxlen=self.cfg.n_obs_steps)
+        self._actions: deque[np.ndarray] = deque()
+
+    def select_action(
+        self, obs: Mapping[str, Any], trace: Any = None, generator: torch.Generator | None = None
+    ) -> np.ndarray:
+        """One env step: obs = env observation ({"images": {cam: (H,W,3)}, "state", "instruction"}),
+        trace = a planner `Trace`, an (8, 2) normalised array, or None (no trace). -> (action_dim,)"""
+        step = {
+            "images": {cam: np.asarray(obs["images"][cam]) for cam in self.cfg.cameras},
+            "state": np.asarray(obs["state"], dtype=np.float32),
+        }
+        while len(self._history) < self.cfg.n_obs_steps - 1:
+            self._history.append(step)  # the first observation fills the history
+        self._history.append(step)
+        if not self._actions:
+            points, valid = _trace_arrays(trace, self.cfg.trace_points)
+            batch: dict[str, Any] = {
+                f"images.{cam}": torch.from_numpy(
+                    np.stack([h["images"][cam] for h in self._history])[None]
+                )
+                for cam in self.cfg.cameras
+            }
+            batch["state"] = torch.from_numpy(np.stack([h["state"] for h in self._history])[None])
+            batch["trace"] = torch.from_numpy(points[None])
+            batch["trace_valid"] = torch.tensor([valid])
+            batch["instruction"] = [obs.get("instruction", "")]
+            chunk = self.predict_action_chunk(batch, generator=generator)[0]
+            self._actions.extend(chunk.cpu().numpy())
+        return self._actions.popleft()
+
+
+def _tensor(batch: Mapping[str, Any], key: str, device: torch.device) -> Tensor:
+    if key not in batch:
+        raise KeyError(f"batch[{key!r}]: missing (batch keys: {sorted(batch)})")
+    return torch.as_tensor(batch[key], device=device)
+
+
+def _trace_arrays(trace: Any, n_points: int) -> tuple[np.ndarray, bool]:
+    """A planner Trace / array / None -> ((n_points, 2) float32, valid)."""
+    if trace is None:
+        return np.zeros((n_points, 2), np.float32), False
+    valid = bool(getattr(trace, "valid", True))
+    points = np.asarray(getattr(trace, "points", trace), dtype=np.float32)
+    if points.shape != (n_points, 2):
+        raise ValueError(f"trace: expected normalised ({n_points}, 2) points, got shape {points.shape}")
+    if not np.isfinite(points).all():
+        valid = False
+    return np.nan_to_num(points), valid

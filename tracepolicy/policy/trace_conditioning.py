@@ -1,0 +1,98 @@
+"""How the 8-point trace enters the policy: as tokens, or drawn (raster channels / RGB overlay).
+
+Drawing happens in torch, in the coordinates of the (cropped) policy image: a point with normalised
+position p lands at pixel `p * image_size - crop_offset`, so the drawing moves with the crop exactly.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+# Overlay colours at the start and the end of the path (time-coded: interpolated along arc length).
+OVERLAY_START_RGB = (0.0, 1.0, 0.0)
+OVERLAY_END_RGB = (1.0, 0.0, 0.0)
+
+
+def polyline_field(points_px: Tensor, height: int, width: int) -> tuple[Tensor, Tensor]:
+    """Distance from each pixel centre to a polyline, and the arc fraction of its closest point.
+
+    points_px (N, P, 2) continuous pixel (x, y) -> distance (N, H, W), fraction (N, H, W) in [0, 1].
+    """
+    dtype, device = points_px.dtype, points_px.device
+    ys = torch.arange(height, device=device, dtype=dtype) + 0.5
+    xs = torch.arange(width, device=device, dtype=dtype) + 0.5
+    pix = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), dim=-1).reshape(1, 1, -1, 2)
+
+    start, end = points_px[:, :-1], points_px[:, 1:]  # (N, P-1, 2)
+    seg = end - start
+    seg_len = seg.norm(dim=-1)  # (N, P-1)
+    rel = pix - start[:, :, None]  # (N, P-1, HW, 2)
+    u = (rel * seg[:, :, None]).sum(-1) / seg_len.square().clamp_min(1e-12)[:, :, None]
+    u = u.clamp(0.0, 1.0)
+    dist = (rel - u[..., None] * seg[:, :, None]).norm(dim=-1)  # (N, P-1, HW)
+
+    nearest = dist.argmin(dim=1, keepdim=True)
+    dist = dist.gather(1, nearest).squeeze(1)
+    arc_start = torch.cumsum(seg_len, dim=1) - seg_len
+    arc_at = arc_start[:, :, None] + u * seg_len[:, :, None]
+    total = seg_len.sum(dim=1).clamp_min(1e-12)[:, None]
+    fraction = arc_at.gather(1, nearest).squeeze(1) / total
+    return dist.reshape(-1, height, width), fraction.reshape(-1, height, width)
+
+
+def draw_trace_maps(
+    points_px: Tensor, valid: Tensor, height: int, width: int, line_width: float
+) -> tuple[Tensor, Tensor]:
+    """Anti-aliased coverage (N, H, W) in [0, 1] and arc fraction (N, H, W); zero where not valid."""
+    dist, fraction = polyline_field(points_px, height, width)
+    coverage = (0.5 * line_width + 0.5 - dist).clamp(0.0, 1.0)
+    coverage = coverage * valid.to(coverage.dtype)[:, None, None]
+    return coverage, fraction
+
+
+def raster_channels(coverage: Tensor, fraction: Tensor, channels: int) -> Tensor:
+    """Time-coded raster: 1 channel = coverage * (0.25 + 0.75 * fraction); 2 = [coverage, coverage * fraction]."""
+    if channels == 1:
+        return (coverage * (0.25 + 0.75 * fraction))[:, None]
+    return torch.stack([coverage, coverage * fraction], dim=1)
+
+
+def overlay_rgb(rgb: Tensor, coverage: Tensor, fraction: Tensor, alpha: float) -> Tensor:
+    """Blend the time-coded polyline onto rgb (N, 3, H, W) in [0, 1]."""
+    start = torch.tensor(OVERLAY_START_RGB, dtype=rgb.dtype, device=rgb.device)[None, :, None, None]
+    end = torch.tensor(OVERLAY_END_RGB, dtype=rgb.dtype, device=rgb.device)[None, :, None, None]
+    colour = start + fraction[:, None] * (end - start)
+    a = (alpha * coverage)[:, None]
+    return rgb * (1.0 - a) + colour * a
+
+
+class TraceTokenEncoder(nn.Module):
+    """8 normalised points + index embeddings -> per-token MLP -> flattened -> (B, dim).
+
+    A missing trace (`valid` false) is replaced by a learned "no trace" embedding.
+    """
+
+    def __init__(self, n_points: int, dim: int):
+        super().__init__()
+        self.point_proj = nn.Linear(2, dim)
+        self.index_embedding = nn.Parameter(torch.randn(n_points, dim) * 0.02)
+        self.token_mlp = nn.Sequential(nn.Mish(), nn.Linear(dim, dim), nn.Mish())
+        self.pool = nn.Linear(n_points * dim, dim)
+        self.no_trace = nn.Parameter(torch.zeros(dim))
+
+    def forward(self, points: Tensor, valid: Tensor) -> Tensor:
+        tokens = self.point_proj(points * 2.0 - 1.0) + self.index_embedding
+        pooled = self.pool(self.token_mlp(tokens).flatten(1))
+        return torch.where(valid[:, None], pooled, self.no_trace.expand_as(pooled))
+
+
+def normalised_to_crop_pixels(points: Tensor, image_size: int, offsets_xy: Tensor) -> Tensor:
+    """points (N, P, 2) normalised -> pixels of the crop whose top-left corner is offsets_xy (N, 2)."""
+    return points * image_size - offsets_xy[:, None, :].to(points.dtype)
+
+
+def resize_images(images: Tensor, size: int) -> Tensor:
+    """(N, C, H, W) float -> (N, C, size, size), antialiased bilinear."""
+    return F.interpolate(images, size=(size, size), mode="bilinear", antialias=True, align_corners=False)

@@ -1,0 +1,137 @@
+"""Conditional 1-D UNet over action sequences with FiLM conditioning (Diffusion Policy style).
+
+The conditioning vector is `[step_embedding, global_cond]`, and every residual block maps
+`Mish(cond)` linearly to its FiLM scale/bias. Because Mish acts elementwise, that map splits exactly
+into a part from the diffusion step and a part from the observation; all blocks' maps are stored
+as two wide linear layers, so one sampling run computes the observation part once
+(`global_film`) and each denoising step adds only the step part (one small matmul).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+class SinusoidalStepEmbedding(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        half = dim // 2
+        freqs = torch.exp(torch.arange(half) * -(math.log(10000.0) / (half - 1)))
+        self.register_buffer("freqs", freqs, persistent=False)
+
+    def forward(self, t: Tensor) -> Tensor:
+        angles = t.float()[:, None] * self.freqs[None]
+        return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class ConvGroupNormMish(nn.Sequential):
+    def __init__(self, c_in: int, c_out: int, kernel_size: int, n_groups: int):
+        super().__init__(
+            nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
+            nn.GroupNorm(n_groups, c_out),
+            nn.Mish(),
+        )
+
+
+class FiLMResBlock(nn.Module):
+    """conv -> FiLM(scale, bias) -> conv, plus a (1x1-projected) residual."""
+
+    def __init__(self, c_in: int, c_out: int, kernel_size: int, n_groups: int, film_scale: bool):
+        super().__init__()
+        self.c_out = c_out
+        self.film_scale = film_scale
+        self.film_width = 2 * c_out if film_scale else c_out
+        self.conv1 = ConvGroupNormMish(c_in, c_out, kernel_size, n_groups)
+        self.conv2 = ConvGroupNormMish(c_out, c_out, kernel_size, n_groups)
+        self.residual = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+
+    def forward(self, x: Tensor, film: Tensor) -> Tensor:
+        out = self.conv1(x)
+        film = film.unsqueeze(-1)
+        if self.film_scale:
+            out = film[:, : self.c_out] * out + film[:, self.c_out :]
+        else:
+            out = out + film
+        return self.conv2(out) + self.residual(x)
+
+
+class ConditionalUnet1d(nn.Module):
+    def __init__(
+        self,
+        action_dim: int,
+        global_cond_dim: int,
+        down_dims: list[int],
+        kernel_size: int = 5,
+        n_groups: int = 8,
+        step_embed_dim: int = 128,
+        film_scale: bool = True,
+    ):
+        super().__init__()
+        self.step_encoder = nn.Sequential(
+            SinusoidalStepEmbedding(step_embed_dim),
+            nn.Linear(step_embed_dim, step_embed_dim * 4),
+            nn.Mish(),
+            nn.Linear(step_embed_dim * 4, step_embed_dim),
+        )
+
+        def block(c_in: int, c_out: int) -> FiLMResBlock:
+            return FiLMResBlock(c_in, c_out, kernel_size, n_groups, film_scale)
+
+        in_out = list(zip([action_dim, *down_dims[:-1]], down_dims, strict=True))
+        self.down = nn.ModuleList()
+        for i, (c_in, c_out) in enumerate(in_out):
+            last = i == len(in_out) - 1
+            resample = nn.Identity() if last else nn.Conv1d(c_out, c_out, 3, 2, 1)
+            self.down.append(nn.ModuleList([block(c_in, c_out), block(c_out, c_out), resample]))
+        self.mid = nn.ModuleList([block(down_dims[-1], down_dims[-1]) for _ in range(2)])
+        self.up = nn.ModuleList()
+        for c_out, c_in in reversed(in_out[1:]):
+            resample = nn.ConvTranspose1d(c_out, c_out, 4, 2, 1)
+            self.up.append(nn.ModuleList([block(2 * c_in, c_out), block(c_out, c_out), resample]))
+        self.final = nn.Sequential(
+            ConvGroupNormMish(down_dims[0], down_dims[0], kernel_size, n_groups),
+            nn.Conv1d(down_dims[0], action_dim, 1),
+        )
+
+        self.blocks = [m for m in self.modules() if isinstance(m, FiLMResBlock)]
+        self.film_widths = [b.film_width for b in self.blocks]
+        # The FiLM maps of all blocks, split into their step part and their observation part.
+        self.film_from_step = nn.Linear(step_embed_dim, sum(self.film_widths))
+        self.film_from_obs = nn.Linear(global_cond_dim, sum(self.film_widths), bias=False)
+
+    def global_film(self, global_cond: Tensor) -> Tensor:
+        """The observation part of every block's FiLM vector, (B, sum(film_widths))."""
+        return self.film_from_obs(F.mish(global_cond))
+
+    def forward(
+        self,
+        sample: Tensor,
+        timestep: Tensor,
+        global_cond: Tensor | None = None,
+        global_film: Tensor | None = None,
+    ) -> Tensor:
+        """sample (B, T, action_dim), timestep (B,) -> prediction (B, T, action_dim).
+
+        Pass `global_cond` (B, global_cond_dim) or its precomputed `global_film`.
+        """
+        if global_film is None:
+            global_film = self.global_film(global_cond)
+        film = global_film + self.film_from_step(F.mish(self.step_encoder(timestep)))
+        films = iter(film.split(self.film_widths, dim=1))
+
+        x = sample.transpose(1, 2)
+        skips = []
+        for res1, res2, downsample in self.down:
+            x = res2(res1(x, next(films)), next(films))
+            skips.append(x)
+            x = downsample(x)
+        for res in self.mid:
+            x = res(x, next(films))
+        for res1, res2, upsample in self.up:
+            x = torch.cat([x, skips.pop()], dim=1)
+            x = upsample(res2(res1(x, next(films)), next(films)))
+        return self.final(x).transpose(1, 2)

@@ -1,0 +1,160 @@
+"""Hydra structured configs for training: typed dataclasses registered in hydra's ConfigStore.
+
+``configs/train.yaml`` composes the groups ``suite``, ``policy``, ``trace``, ``planner`` (optional) and
+``preset`` over the ``train_schema`` node registered here, so a misspelt key fails at composition.
+``check_config`` validates the values that a type cannot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+from tracepolicy.policy.config import TRACE_MODES, PolicyConfig
+from tracepolicy.training.augment import TraceAugmentation
+
+# Suites and the episode limits (policy steps) that the published numbers use.
+SUITE_EPISODE_LIMITS = {
+    "libero_spatial": 220,
+    "libero_object": 280,
+    "libero_goal": 300,
+    "libero_10": 520,
+    "libero_90": 400,
+}
+WANDB_MODES = ("online", "offline", "disabled")
+DATA_SOURCES = ("hdf5", "lerobot")
+
+
+@dataclass
+class SuiteConfig:
+    name: str = "libero_goal"
+    tasks: list[int] | None = None  # task ids; None = every task of the suite
+    episode_limit: int | None = None  # None = the suite's limit
+    requery_every: int | None = None  # the paper's trace schedule for the suite (libero_10: 15)
+
+
+@dataclass
+class TraceConfig:
+    mode: str = "tokens"  # none | tokens | raster | overlay (copied into policy.trace_mode)
+    augmentation: TraceAugmentation = field(default_factory=TraceAugmentation)
+
+
+@dataclass
+class DataConfig:
+    source: str = "hdf5"  # hdf5 (official layout + sidecars) | lerobot (LeRobotDataset)
+    root: str | None = None  # folder with {task}_demo.hdf5; None = the cache's datasets/{suite}
+    demos_per_task: int = 50
+    max_demos_per_task: int | None = None  # train on the first N demos of each file only
+    generate: bool = True  # generate + label missing demo files (real simulator)
+    render_resolution: int = 128  # resolution of generated demos (the policy resizes)
+    render_profile: str = "libero"
+    # LeRobot source: repo id, local root, and the trace sidecar keyed by episode and frame.
+    lerobot_repo_id: str = "lerobot/libero"
+    lerobot_root: str | None = None
+    lerobot_traces: str | None = None
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 1e-4
+    betas: list[float] = field(default_factory=lambda: [0.95, 0.999])
+    eps: float = 1e-8
+    weight_decay: float = 1e-6
+    scheduler: str = "cosine"  # any diffusers.optimization.get_scheduler name
+    warmup_steps: int = 500
+    grad_clip_norm: float = 10.0
+
+
+@dataclass
+class EMAConfig:
+    enabled: bool = True
+    decay: float = 0.9999  # max decay; warmup ramps it up (Diffusion Policy's settings)
+    power: float = 0.75
+    use_warmup: bool = True
+    update_after_step: int = 0
+
+
+@dataclass
+class WandbConfig:
+    mode: str = "offline"  # online | offline | disabled; $WANDB_MODE overrides
+    project: str = "tracepolicy"
+    entity: str | None = None
+    name: str | None = None
+
+
+@dataclass
+class TrainConfig:
+    suite: SuiteConfig = field(default_factory=SuiteConfig)
+    policy: PolicyConfig = MISSING  # from configs/policy; instructions are filled from the data
+    trace: TraceConfig = field(default_factory=TraceConfig)
+    planner: Any = None  # configs/planner (optional); its requery_every picks the trace labels
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    ema: EMAConfig = field(default_factory=EMAConfig)
+    wandb: WandbConfig = field(default_factory=WandbConfig)
+    preset_name: str = "custom"
+    batch_size: int = 64  # per process
+    steps: int = 100_000
+    seed: int = 0
+    log_every: int = 100
+    save_every: int = 10_000
+    keep_checkpoints: int = 0  # keep the newest N step folders; 0 keeps all
+    resume: bool = False  # continue from output_dir/checkpoints/last
+    output_dir: str | None = None  # None = hydra's run directory
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+    num_threads: int | None = None  # torch intra-op threads (None = torch's default)
+    progress: bool = True
+
+
+def register_configs() -> None:
+    ConfigStore.instance().store(name="train_schema", node=TrainConfig)
+
+
+def requery_every(cfg: DictConfig) -> int | None:
+    """The trace schedule the data uses: the planner's when it names one, else the suite's."""
+    planner = cfg.get("planner")
+    if planner is not None and "requery_every" in planner:
+        return planner.requery_every
+    return cfg.suite.requery_every
+
+
+def episode_limit(cfg: DictConfig) -> int:
+    return cfg.suite.episode_limit or SUITE_EPISODE_LIMITS[cfg.suite.name]
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Fail early, naming the key, on values the schema's types cannot rule out."""
+
+    def fail(key: str, value: Any, expected: str) -> None:
+        raise ValueError(f"train config {key}={value!r}: expected {expected}")
+
+    if cfg.suite.name not in SUITE_EPISODE_LIMITS:
+        fail("suite.name", cfg.suite.name, f"one of {list(SUITE_EPISODE_LIMITS)}")
+    if cfg.trace.mode not in TRACE_MODES:
+        fail("trace.mode", cfg.trace.mode, f"one of {TRACE_MODES}")
+    if cfg.data.source not in DATA_SOURCES:
+        fail("data.source", cfg.data.source, f"one of {DATA_SOURCES}")
+    if cfg.wandb.mode not in WANDB_MODES:
+        fail("wandb.mode", cfg.wandb.mode, f"one of {WANDB_MODES}")
+    for key in ("batch_size", "steps", "log_every", "save_every"):
+        if cfg[key] < 1:
+            fail(key, cfg[key], "a positive integer")
+    if cfg.optim.lr <= 0:
+        fail("optim.lr", cfg.optim.lr, "a positive learning rate")
+    k = requery_every(cfg)
+    if k is not None and k < 1:
+        fail("requery_every", k, "None (one query) or a positive number of steps")
+    # Building the dataclasses runs their own validation (TraceAugmentation, ...).
+    OmegaConf.to_object(cfg.trace)
+
+
+def policy_config(cfg: DictConfig, instructions: list[str]) -> PolicyConfig:
+    """The validated PolicyConfig of a training config, with the dataset's instruction vocabulary."""
+    data = OmegaConf.to_container(cfg.policy, resolve=True)
+    data["trace_mode"] = cfg.trace.mode
+    if not data.get("instructions"):
+        data["instructions"] = list(instructions)
+    return PolicyConfig.from_dict(data)

@@ -1,0 +1,314 @@
+"""The training loop: data -> TracePolicy -> AdamW + cosine warmup + clipping + EMA -> checkpoints.
+
+Multi-GPU runs under ``torchrun`` (torch DDP): every rank draws its slice of the same global batch
+(``BatchIndexSampler``), gradients are averaged by DDP, rank 0 writes checkpoints and logs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from diffusers.optimization import get_scheduler
+from diffusers.training_utils import EMAModel
+from omegaconf import DictConfig, OmegaConf
+from torch import nn
+from tqdm.auto import tqdm
+
+from tracepolicy.policy import TracePolicy
+from tracepolicy.training.checkpoint import (
+    load_training_state,
+    read_checkpoint_config,
+    resolve_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from tracepolicy.training.config import check_config, episode_limit, policy_config, requery_every
+from tracepolicy.training.dataset import BatchIndexSampler
+from tracepolicy.training.sources import build_dataset, env_metadata
+
+
+class NonFiniteLossError(FloatingPointError):
+    """Raised when the loss or the gradient norm stops being finite."""
+
+
+class LossModule(nn.Module):
+    """DDP syncs gradients through ``forward``: route ``compute_loss`` through it."""
+
+    def __init__(self, policy: nn.Module):
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, batch: dict) -> torch.Tensor:
+        return self.policy.compute_loss(batch)
+
+
+# -- distributed -----------------------------------------------------------------------------------
+def init_distributed() -> tuple[int, int, int]:
+    """(rank, world size, local rank); initialises the process group under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if torch.cuda.is_available() else "gloo")
+    if dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0"))
+    return 0, 1, 0
+
+
+def pick_device(name: str, local_rank: int) -> torch.device:
+    if name == "auto":
+        return torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
+    if name == "cuda" and dist.is_initialized():
+        return torch.device(f"cuda:{local_rank}")
+    return torch.device(name)
+
+
+def barrier() -> None:
+    if dist.is_initialized():
+        dist.barrier()
+
+
+# -- one optimisation step -------------------------------------------------------------------------
+def train_step(
+    model: nn.Module,
+    batch: dict,
+    optimizer: torch.optim.Optimizer,
+    lr_scheduler,
+    grad_clip_norm: float,
+    step: int,
+) -> tuple[float, float]:
+    """Forward, backward, clip, step. Returns (loss, grad norm); raises on a non-finite value."""
+    optimizer.zero_grad(set_to_none=True)
+    loss = model(batch)
+    loss.backward()
+    # The norm is computed after DDP's all-reduce, so every rank sees the same value and stops together.
+    grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip_norm)
+    if not (torch.isfinite(loss) and torch.isfinite(grad_norm)):
+        raise NonFiniteLossError(
+            f"non-finite training loss at step {step}: loss={loss.item()}, grad norm={grad_norm.item()}, "
+            f"lr={lr_scheduler.get_last_lr()[0]:.3g}. Check the data (normalisation stats, NaN actions or "
+            "states) or lower optim.lr; resume=true restarts from the last good checkpoint"
+        )
+    optimizer.step()
+    lr_scheduler.step()
+    return loss.item(), grad_norm.item()
+
+
+# -- logging ---------------------------------------------------------------------------------------
+class MetricsLogger:
+    """metrics.jsonl in the run folder always; wandb in online/offline mode ($WANDB_MODE wins)."""
+
+    def __init__(self, cfg: DictConfig, run_dir: Path, enabled: bool):
+        self.enabled = enabled
+        self.path = run_dir / "metrics.jsonl"
+        self.mode = os.environ.get("WANDB_MODE", cfg.wandb.mode)
+        self.run = None
+        if enabled and self.mode != "disabled":
+            import wandb
+
+            id_file = run_dir / "wandb_id.txt"  # the same wandb run continues after resume
+            run_id = id_file.read_text().strip() if id_file.is_file() else wandb.util.generate_id()
+            id_file.write_text(run_id)
+            self.run = wandb.init(
+                mode=self.mode,
+                project=cfg.wandb.project,
+                entity=cfg.wandb.entity,
+                name=cfg.wandb.name,
+                id=run_id,
+                resume="allow",
+                dir=str(run_dir),
+                config=OmegaConf.to_container(cfg, resolve=True),
+            )
+
+    def log(self, step: int, metrics: dict[str, float]) -> None:
+        if not self.enabled:
+            return
+        with self.path.open("a") as f:
+            f.write(json.dumps({"step": step, **metrics}) + "\n")
+        if self.run is not None:
+            self.run.log(metrics, step=step)
+
+    def close(self) -> None:
+        if self.run is not None:
+            self.run.finish()
+
+
+def _write_resolved_config(cfg: DictConfig, run_dir: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=".config.", suffix=".yaml", dir=run_dir)
+    os.close(fd)
+    OmegaConf.save(cfg, tmp, resolve=True)
+    os.replace(tmp, run_dir / "config.yaml")
+
+
+def _check_resume_compatible(ckpt: Path, policy: TracePolicy) -> None:
+    saved = read_checkpoint_config(ckpt)["policy"]
+    now = policy.cfg.to_dict()
+    diff = sorted(k for k in now if saved.get(k) != now[k])
+    if diff:
+        raise ValueError(
+            f"resume=true: {ckpt} was trained with a different policy config (keys {diff}); "
+            "use a new output_dir or the original overrides"
+        )
+
+
+# -- the loop --------------------------------------------------------------------------------------
+def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
+    """Train as configured, writing into ``run_dir``; returns the last checkpoint folder."""
+    check_config(cfg)
+    rank, world, local_rank = init_distributed()
+    device = pick_device(cfg.device, local_rank)
+    if cfg.num_threads:
+        torch.set_num_threads(int(cfg.num_threads))
+    run_dir = Path(run_dir)
+    if rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _write_resolved_config(cfg, run_dir)
+
+    dataset = build_dataset(cfg, rank=rank)
+    pcfg = policy_config(cfg, dataset.instructions)
+    stats = dataset.stats()
+    torch.manual_seed(cfg.seed)  # identical initial weights on every rank
+    policy = TracePolicy(pcfg, stats).to(device)
+    optimizer = torch.optim.AdamW(
+        policy.parameters(),
+        lr=cfg.optim.lr,
+        betas=tuple(cfg.optim.betas),
+        eps=cfg.optim.eps,
+        weight_decay=cfg.optim.weight_decay,
+    )
+    lr_scheduler = get_scheduler(
+        cfg.optim.scheduler, optimizer, num_warmup_steps=cfg.optim.warmup_steps, num_training_steps=cfg.steps
+    )
+    ema = None
+    if cfg.ema.enabled:
+        ema = EMAModel(
+            policy.parameters(),
+            decay=cfg.ema.decay,
+            use_ema_warmup=cfg.ema.use_warmup,
+            power=cfg.ema.power,
+            update_after_step=cfg.ema.update_after_step,
+        )
+
+    start_step = 0
+    if cfg.resume:
+        try:
+            ckpt = resolve_checkpoint(run_dir)
+        except FileNotFoundError:
+            ckpt = None
+            if rank == 0:
+                print(f"resume=true: no checkpoint in {run_dir}; starting from step 0")
+        if ckpt is not None:
+            _check_resume_compatible(ckpt, policy)
+            weights, state = load_training_state(ckpt)
+            policy.load_state_dict(weights)
+            optimizer.load_state_dict(state["optimizer"])
+            lr_scheduler.load_state_dict(state["lr_scheduler"])
+            if ema is not None:
+                ema.load_state_dict(state["ema"])
+                ema.to(device)
+            set_rng_state(state["rng"])
+            start_step = int(state["step"])
+            if rank == 0:
+                print(f"resumed from {ckpt} at step {start_step}")
+    elif rank == 0 and resolve_checkpoint_or_none(run_dir) is not None:
+        raise FileExistsError(
+            f"{run_dir} already holds checkpoints: pass resume=true to continue, or choose another output_dir"
+        )
+
+    model: nn.Module = LossModule(policy)
+    if world > 1:
+        model = nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    model.train()
+    sampler = BatchIndexSampler(len(dataset), cfg.batch_size, cfg.seed, rank, world)
+    metadata = {
+        "train": OmegaConf.to_container(cfg, resolve=True),
+        "env": env_metadata(cfg, dataset),
+        "instructions": dataset.instructions,
+    }
+    logger = MetricsLogger(cfg, run_dir, enabled=rank == 0)
+
+    def checkpoint(step: int) -> Path:
+        return save_checkpoint(
+            run_dir,
+            step,
+            policy,
+            metadata,
+            stats,
+            ema=ema,
+            training_state={
+                "optimizer": optimizer.state_dict(),
+                "lr_scheduler": lr_scheduler.state_dict(),
+                "ema": ema.state_dict() if ema is not None else None,
+                "rng": rng_state(),
+                "step": step,
+                "world_size": world,
+            },
+            keep=cfg.keep_checkpoints,
+        )
+
+    last = None
+    bar = tqdm(
+        total=cfg.steps, initial=start_step, desc="train", unit="step", disable=not (cfg.progress and rank == 0)
+    )
+    t0, samples = time.perf_counter(), 0
+    try:
+        for step in range(start_step, cfg.steps):
+            global_idx = sampler.global_indices(step)
+            traces = dataset.traces_for(global_idx, sampler.augmentation_rng(step))
+            local = sampler.local_slice
+            batch = dataset.get_batch(global_idx[local], traces=(traces[0][local], traces[1][local]))
+            loss, grad_norm = train_step(model, batch, optimizer, lr_scheduler, cfg.optim.grad_clip_norm, step)
+            if ema is not None:
+                ema.step(policy.parameters())
+            samples += len(global_idx)
+            done = step + 1
+            bar.update(1)
+            if done % cfg.log_every == 0 or done == cfg.steps:
+                elapsed = time.perf_counter() - t0
+                metrics = {
+                    "loss": loss,
+                    "grad_norm": grad_norm,
+                    "lr": lr_scheduler.get_last_lr()[0],
+                    "samples_per_s": samples / max(elapsed, 1e-9),
+                }
+                bar.set_postfix(loss=f"{loss:.4f}")
+                logger.log(done, metrics)
+                t0, samples = time.perf_counter(), 0
+            if done % cfg.save_every == 0 or done == cfg.steps:
+                if rank == 0:
+                    last = checkpoint(done)
+                barrier()
+    finally:
+        bar.close()
+        logger.close()
+    if rank == 0 and last is None:  # nothing left to train (resumed at the end)
+        last = resolve_checkpoint(run_dir)
+    return last if last is not None else run_dir / "checkpoints" / "last"
+
+
+def resolve_checkpoint_or_none(run_dir: Path) -> Path | None:
+    try:
+        return resolve_checkpoint(run_dir)
+    except FileNotFoundError:
+        return None
+
+
+def describe(cfg: DictConfig) -> dict[str, Any]:
+    """Short summary of what a config trains (for the command line)."""
+    return {
+        "suite": cfg.suite.name,
+        "trace": cfg.trace.mode,
+        "preset": cfg.preset_name,
+        "requery_every": requery_every(cfg),
+        "episode_limit": episode_limit(cfg),
+        "steps": cfg.steps,
+        "batch_size": cfg.batch_size,
+    }

@@ -1,0 +1,135 @@
+"""Where training data comes from: the suite's demo files (generated and labelled on demand) or a
+LeRobot-format dataset, and the env metadata a checkpoint records about it."""
+
+from __future__ import annotations
+
+import inspect
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from tracepolicy.paths import dataset_dir, trace_sidecar
+from tracepolicy.training.augment import TraceAugmentation
+from tracepolicy.training.config import episode_limit, requery_every
+from tracepolicy.training.dataset import DemoDataset, trace_key
+
+
+def suite_tasks(cfg: DictConfig) -> list[int]:
+    from tracepolicy.envs.libero.suites import n_tasks
+
+    count = n_tasks(cfg.suite.name)
+    tasks = list(range(count)) if cfg.suite.tasks is None else [int(t) for t in cfg.suite.tasks]
+    bad = [t for t in tasks if not 0 <= t < count]
+    if bad:
+        raise ValueError(f"suite.tasks={tasks}: {bad} not in [0, {count}) for suite {cfg.suite.name!r}")
+    return tasks
+
+
+def suite_instructions(cfg: DictConfig) -> list[str]:
+    from tracepolicy.envs.libero.suites import get_task
+
+    return [get_task(cfg.suite.name, t).language for t in suite_tasks(cfg)]
+
+
+def demo_files(cfg: DictConfig) -> list[Path]:
+    """The upstream file name of each configured task, under data.root (default: the cache)."""
+    from tracepolicy.envs.libero.suites import get_task
+
+    root = Path(cfg.data.root) if cfg.data.root else dataset_dir(cfg.suite.name)
+    return [root / f"{get_task(cfg.suite.name, t).name}_demo.hdf5" for t in suite_tasks(cfg)]
+
+
+def _call_with_supported(fn, **kwargs):
+    """Call ``fn`` with the keyword arguments its signature accepts (optional extras are dropped)."""
+    params = inspect.signature(fn).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return fn(**kwargs)
+    return fn(**{k: v for k, v in kwargs.items() if k in params})
+
+
+def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
+    """The configured demo files; missing ones are generated (and sidecars labelled) when allowed."""
+    files = demo_files(cfg)
+    tasks = suite_tasks(cfg)
+    missing = [t for t, f in zip(tasks, files, strict=True) if not f.is_file()]
+    if missing:
+        if not cfg.data.generate:
+            raise FileNotFoundError(
+                f"demo files missing for {cfg.suite.name} tasks {missing}: "
+                f"{[str(files[tasks.index(t)]) for t in missing][:3]}... (data.generate=true makes them "
+                "in the simulator; or point data.root at a folder with the upstream files)"
+            )
+        from tracepolicy.data.generate import ensure_dataset
+
+        print(f"generating {cfg.data.demos_per_task} demos for {cfg.suite.name} tasks {missing} ...")
+        _call_with_supported(
+            ensure_dataset,
+            suite=cfg.suite.name,
+            tasks=missing,
+            demos_per_task=cfg.data.demos_per_task,
+            resolution=cfg.data.render_resolution,
+            render_profile=cfg.data.render_profile,
+            root=Path(cfg.data.root) if cfg.data.root else None,
+        )
+    if need_traces:
+        unlabelled = [f for f in files if not trace_sidecar(f).is_file()]
+        if unlabelled and cfg.data.generate:
+            from tracepolicy.data import labels
+
+            k = requery_every(cfg)
+            for f in unlabelled:
+                print(f"labelling traces of {f} ...")
+                _call_with_supported(labels.label_file, path=f, requery_every=k or labels.DEFAULT_REQUERY_EVERY)
+    return files
+
+
+def build_dataset(cfg: DictConfig, rank: int = 0):
+    """The training dataset of a config (rank 0 prepares missing files; the others wait)."""
+    import torch.distributed as dist
+
+    aug = TraceAugmentation(**OmegaConf.to_container(cfg.trace.augmentation))
+    need_traces = cfg.trace.mode != "none"
+    common = dict(
+        cameras=list(cfg.policy.cameras),
+        image_size=cfg.policy.image_size,
+        n_obs_steps=cfg.policy.n_obs_steps,
+        horizon=cfg.policy.horizon,
+        requery_every=requery_every(cfg),
+        require_traces=need_traces,
+        augmentation=aug,
+        progress=cfg.progress and rank == 0,
+    )
+    if cfg.data.source == "lerobot":
+        from tracepolicy.training.lerobot_io import LeRobotLiberoDataset
+
+        return LeRobotLiberoDataset(
+            cfg.data.lerobot_repo_id,
+            root=cfg.data.lerobot_root,
+            instructions=suite_instructions(cfg),
+            traces_path=cfg.data.lerobot_traces,
+            **common,
+        )
+    if rank == 0:
+        files = ensure_demo_files(cfg, need_traces)
+    if dist.is_initialized():
+        dist.barrier()
+    files = demo_files(cfg)
+    return DemoDataset(files, max_demos_per_file=cfg.data.max_demos_per_task, **common)
+
+
+def env_metadata(cfg: DictConfig, dataset) -> dict[str, Any]:
+    """What an evaluator needs to rebuild the training conditions (stored in config.json)."""
+    info = getattr(dataset, "source_info", {})
+    k = requery_every(cfg)
+    return {
+        "suite": cfg.suite.name,
+        "tasks": suite_tasks(cfg),
+        "resolution": int(cfg.policy.image_size),
+        "data_resolution": info.get("resolution"),
+        "render_profile": info.get("render_profile") or cfg.data.render_profile,
+        "episode_limit": episode_limit(cfg),
+        "trace_schedule": {"requery_every": k, "label": trace_key(k)},
+        "trace_mode": cfg.trace.mode,
+        "data_source": cfg.data.source,
+    }

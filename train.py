@@ -1,0 +1,27 @@
+"""Train a trace-conditioned Diffusion Policy: ``python train.py suite=libero_goal trace=tokens preset=cpu``.
+
+Groups: suite, policy, trace (none/tokens/raster/overlay), planner (optional), preset (smoke/cpu/paper).
+``resume=true hydra.run.dir=<run folder>`` continues a run exactly; ``torchrun --nproc_per_node=N
+train.py ...`` trains on N GPUs with torch DDP.
+"""
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from tracepolicy.training.config import register_configs
+
+register_configs()
+
+
+@hydra.main(config_path="configs", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from tracepolicy.training.loop import train
+
+    run_dir = cfg.output_dir or HydraConfig.get().runtime.output_dir
+    last = train(cfg, run_dir)
+    print(f"checkpoint: {last}")
+
+
+if __name__ == "__main__":
+    main()
