@@ -40,7 +40,9 @@ class Trace:
             raise ValueError(f"Trace.points must have shape ({N_POINTS}, 2), got {pts.shape}")
         self.points = pts
         if self.failure is not None and self.failure not in FAILURE_KINDS:
-            raise ValueError(f"Trace.failure must be one of {FAILURE_KINDS} or None, got {self.failure!r}")
+            raise ValueError(
+                f"Trace.failure must be one of {FAILURE_KINDS} or None, got {self.failure!r}"
+            )
         if self.failure is not None:
             self.valid = False
 
@@ -86,13 +88,15 @@ class Trace:
 
 @dataclass
 class PlanContext:
-    """Where a query comes from. `env` is only for privileged planners (the oracle)."""
+    """Where a query comes from. `env` (and `sim_state`) are only for privileged planners (the oracle)."""
 
     env: Any = None
     suite: str | None = None
     task_id: int | None = None
     init_state_id: int | None = None
     step: int = 0
+    # The flattened MuJoCo state at the query, for privileged planners whose env lives in another process.
+    sim_state: np.ndarray | None = None
 
 
 @dataclass
@@ -118,11 +122,16 @@ class Planner(abc.ABC):
     """Base class. Subclasses set `name` and implement `plan`; `settings()` feeds the cache key."""
 
     name: str = "planner"
+    # Privileged planners (the oracle) read the simulator through `PlanContext.env`; the eval
+    # harness then hands them one env at a time and restores its state afterwards.
+    needs_env: bool = False
     # Upper bound on concurrent queries in `plan_batch` (a remote server's capacity, say).
     max_concurrency: int = 1
 
     @abc.abstractmethod
-    def plan(self, image: np.ndarray, instruction: str, context: PlanContext | None = None) -> Trace:
+    def plan(
+        self, image: np.ndarray, instruction: str, context: PlanContext | None = None
+    ) -> Trace:
         """Plan a trace for one upright (H, W, 3) uint8 image."""
 
     def plan_batch(self, requests: Sequence[PlanRequest]) -> list[Trace]:
@@ -134,8 +143,12 @@ class Planner(abc.ABC):
         if len(requests) <= 1 or self.max_concurrency <= 1:
             return [self.safe_plan(r.image, r.instruction, r.context) for r in requests]
         workers = min(self.max_concurrency, len(requests))
-        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix=f"plan-{self.name}") as pool:
-            return list(pool.map(lambda r: self.safe_plan(r.image, r.instruction, r.context), requests))
+        with ThreadPoolExecutor(
+            max_workers=workers, thread_name_prefix=f"plan-{self.name}"
+        ) as pool:
+            return list(
+                pool.map(lambda r: self.safe_plan(r.image, r.instruction, r.context), requests)
+            )
 
     def settings(self) -> dict[str, Any]:
         """Everything that changes the planner's answers (for the cache key). JSON-serialisable."""
@@ -144,7 +157,9 @@ class Planner(abc.ABC):
     def identity(self) -> dict[str, Any]:
         return {"name": self.name, "settings": self.settings()}
 
-    def safe_plan(self, image: np.ndarray, instruction: str, context: PlanContext | None = None) -> Trace:
+    def safe_plan(
+        self, image: np.ndarray, instruction: str, context: PlanContext | None = None
+    ) -> Trace:
         """`plan`, with any unexpected exception turned into a counted `error` trace."""
         start = time.perf_counter()
         try:
@@ -154,5 +169,5 @@ class Planner(abc.ABC):
                 "error", latency_s=time.perf_counter() - start, error=f"{type(exc).__name__}: {exc}"
             )
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - an optional hook, not abstract
         """Release connections or models (optional)."""

@@ -102,6 +102,7 @@ class CachedPlanner(Planner):
         self.cache_failures = cache_failures
         self.name = planner.name
         self.max_concurrency = planner.max_concurrency
+        self.needs_env = planner.needs_env
         self.hits = 0
         self.misses = 0
 
@@ -124,7 +125,9 @@ class CachedPlanner(Planner):
         if trace.valid or self.cache_failures:
             self.cache.put(self.name, key, trace, self.identity())
 
-    def plan(self, image: np.ndarray, instruction: str, context: PlanContext | None = None) -> Trace:
+    def plan(
+        self, image: np.ndarray, instruction: str, context: PlanContext | None = None
+    ) -> Trace:
         key, hit = self._lookup(PlanRequest(image, instruction, context))
         if hit is not None:
             return hit

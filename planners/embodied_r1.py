@@ -12,6 +12,8 @@ its answers use another frame, e.g. Embodied-R1.5's 0-1000 grid), plus one yaml 
 
 from __future__ import annotations
 
+import argparse
+import json
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -132,7 +134,9 @@ class ChatVlmPlanner(Planner):
             **self.backend.settings(),
         }
 
-    def plan(self, image: np.ndarray, instruction: str, context: PlanContext | None = None) -> Trace:
+    def plan(
+        self, image: np.ndarray, instruction: str, context: PlanContext | None = None
+    ) -> Trace:
         image = check_image(image)
         vlm_image = resize_for_vlm(image, self.vlm_hw)
         prompt = self.prompt(instruction)
@@ -141,25 +145,37 @@ class ChatVlmPlanner(Planner):
         try:
             completion = self.backend.generate(vlm_image, prompt)
         except PlannerTimeout as exc:
-            return Trace.failed("timeout", latency_s=time.perf_counter() - start, error=str(exc), **meta)
+            return Trace.failed(
+                "timeout", latency_s=time.perf_counter() - start, error=str(exc), **meta
+            )
         except (PlannerBackendError, OSError) as exc:
-            return Trace.failed("error", latency_s=time.perf_counter() - start, error=str(exc), **meta)
+            return Trace.failed(
+                "error", latency_s=time.perf_counter() - start, error=str(exc), **meta
+            )
         latency = time.perf_counter() - start
         meta.update(finish_reason=completion.finish_reason, attempts=completion.attempts)
         return self.trace_from_answer(completion.text, latency, meta)
 
-    def trace_from_answer(self, text: str, latency_s: float = 0.0, meta: dict | None = None) -> Trace:
+    def trace_from_answer(
+        self, text: str, latency_s: float = 0.0, meta: dict | None = None
+    ) -> Trace:
         """Parse an answer into a Trace in the policy frame (normalised); 8 points, repaired if needed."""
         meta = dict(meta or {})
         parsed = self.parse(text)
         meta.update(parse_stage=parsed.stage, has_answer_tag=parsed.has_answer_tag)
         if parsed.points is None:
-            return Trace.failed("unparseable", raw=text, latency_s=latency_s, error=parsed.error, **meta)
+            return Trace.failed(
+                "unparseable", raw=text, latency_s=latency_s, error=parsed.error, **meta
+            )
         n = len(parsed.points)
         meta["num_points"] = n
         if n < 2:
             return Trace.failed(
-                "unparseable", raw=text, latency_s=latency_s, error=f"{n} point(s) is not a path", **meta
+                "unparseable",
+                raw=text,
+                latency_s=latency_s,
+                error=f"{n} point(s) is not a path",
+                **meta,
             )
         meta["points_vlm_px"] = parsed.points.tolist()
         norm = self.to_normalized(parsed.points)
@@ -181,3 +197,58 @@ class EmbodiedR1Planner(ChatVlmPlanner):
     def prompt(self, instruction: str) -> str:
         # The template supplies the sentence's full stop.
         return VTG_PROMPT.format(instruction=instruction.strip().rstrip("."))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Ask a running server once: `python -m tracepolicy.planners.embodied_r1 --image f.png --instruction ...`."""
+    ap = argparse.ArgumentParser(
+        prog="python -m tracepolicy.planners.embodied_r1", description=main.__doc__
+    )
+    ap.add_argument(
+        "--image", required=True, help="an upright RGB image (PNG/JPEG), e.g. an agentview frame"
+    )
+    ap.add_argument("--instruction", required=True)
+    ap.add_argument("--base-url", default="http://127.0.0.1:8000/v1")
+    ap.add_argument("--model", default="IffYuan/Embodied-R1-3B-v1")
+    ap.add_argument("--vlm-size", type=int, default=504)
+    ap.add_argument("--max-tokens", type=int, default=2048)
+    ap.add_argument("--timeout-s", type=float, default=300.0)
+    ap.add_argument("--draw", default=None, help="write the image with the trace drawn on it here")
+    args = ap.parse_args(argv)
+    image = np.asarray(Image.open(args.image).convert("RGB"))
+    planner = EmbodiedR1Planner(
+        base_url=args.base_url,
+        model=args.model,
+        vlm_size=args.vlm_size,
+        max_tokens=args.max_tokens,
+        timeout_s=args.timeout_s,
+    )
+    served = planner.backend.served_models()
+    if args.model not in served:
+        print(f"warning: {args.base_url} serves {served}, not {args.model!r}")
+    trace = planner.plan(image, args.instruction)
+    h, w = image.shape[:2]
+    print(
+        json.dumps(
+            {
+                "valid": trace.valid,
+                "failure": trace.failure,
+                "repaired": trace.repaired,
+                "latency_s": round(trace.latency_s, 3),
+                "points_normalized": trace.points.astype(float).round(4).tolist(),
+                "points_px": trace.pixels(w, h).astype(float).round(1).tolist(),
+                "meta": {k: v for k, v in trace.meta.items() if k != "points_vlm_px"},
+                "raw": trace.raw,
+            },
+            indent=2,
+        )
+    )
+    if args.draw and trace.valid:
+        from tracepolicy.traces import draw_trace
+
+        Image.fromarray(draw_trace(image, trace.points)).save(args.draw)
+    return 0 if trace.valid else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -91,7 +91,9 @@ class ChatCompletionsClient:
         self._http = httpx.Client(
             headers=headers,
             timeout=httpx.Timeout(timeout_s, connect=connect_timeout_s),
-            limits=httpx.Limits(max_connections=max_concurrency, max_keepalive_connections=max_concurrency),
+            limits=httpx.Limits(
+                max_connections=max_concurrency, max_keepalive_connections=max_concurrency
+            ),
         )
 
     def settings(self) -> dict[str, Any]:
@@ -104,6 +106,18 @@ class ChatCompletionsClient:
             "pixels": self.pixels,
             "extra_body": self.extra_body,
         }
+
+    def served_models(self) -> list[str]:
+        """Model ids the server lists at `/v1/models` (a quick check that it is up and serving ours)."""
+        url = self.url.removesuffix("/chat/completions") + "/models"
+        try:
+            resp = self._http.get(url)
+            resp.raise_for_status()
+            return [m["id"] for m in resp.json()["data"]]
+        except (httpx.HTTPError, ValueError, KeyError, TypeError) as exc:
+            raise PlannerBackendError(
+                f"{url}: cannot list models ({type(exc).__name__}: {exc})"
+            ) from exc
 
     def request_body(self, image: np.ndarray, prompt: str) -> dict[str, Any]:
         body: dict[str, Any] = {
@@ -149,7 +163,9 @@ class ChatCompletionsClient:
             if resp.status_code != 200:
                 raise PlannerBackendError(f"{self.url}: HTTP {resp.status_code}: {resp.text[:300]}")
             return self._completion(resp, attempt)
-        raise PlannerBackendError(f"{self.url}: gave up after {self.max_retries + 1} attempts: {last_error}")
+        raise PlannerBackendError(
+            f"{self.url}: gave up after {self.max_retries + 1} attempts: {last_error}"
+        )
 
     def _completion(self, resp: httpx.Response, attempt: int) -> Completion:
         try:
@@ -212,8 +228,12 @@ class TransformersBackend:
     def generate(self, image: np.ndarray, prompt: str) -> Completion:
         import torch
 
-        messages = [{"role": "user", "content": [{"type": "image"}, {"type": "text", "text": prompt}]}]
-        text = self.processor.apply_chat_template(messages, tokenize=False, add_generation_prompt=True)
+        messages = [
+            {"role": "user", "content": [{"type": "image"}, {"type": "text", "text": prompt}]}
+        ]
+        text = self.processor.apply_chat_template(
+            messages, tokenize=False, add_generation_prompt=True
+        )
         inputs = self.processor(text=[text], images=[Image.fromarray(image)], return_tensors="pt")
         # The processor must keep our size (a multiple of 28), else the answer's frame is unknown.
         grid = inputs["image_grid_thw"][0].tolist()

@@ -45,7 +45,11 @@ def _from_json(body: str) -> np.ndarray | None:
     except (json.JSONDecodeError, ValueError):
         return None
     # Accept [[x, y], ...], a single [x, y], or [{"point_2d": [x, y]}, ...]-style objects.
-    if isinstance(value, list) and len(value) == 2 and all(isinstance(v, int | float) for v in value):
+    if (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, int | float) for v in value)
+    ):
         value = [value]
     if isinstance(value, dict):
         value = [value]

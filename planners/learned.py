@@ -56,7 +56,9 @@ class TraceSamples:
     traces: np.ndarray  # (N, 8, 2) float32 normalised
     init_state_ids: np.ndarray  # (N,) int
     steps: np.ndarray  # (N,) int, the query step of each frame
-    resolution: tuple[int, int]  # (H, W) of the source frames: the policy resolution for pixel metrics
+    resolution: tuple[
+        int, int
+    ]  # (H, W) of the source frames: the policy resolution for pixel metrics
 
     def __len__(self) -> int:
         return len(self.traces)
@@ -95,7 +97,9 @@ def file_instruction(data_attrs: dict, path: Path) -> str:
     if "tracepolicy_suite" in data_attrs and "tracepolicy_task_id" in data_attrs:
         from tracepolicy.envs.libero import get_task
 
-        return get_task(str(data_attrs["tracepolicy_suite"]), int(data_attrs["tracepolicy_task_id"])).language
+        return get_task(
+            str(data_attrs["tracepolicy_suite"]), int(data_attrs["tracepolicy_task_id"])
+        ).language
     raise ValueError(
         f"{path}: data attrs hold no problem_info.language_instruction (nor tracepolicy_suite/task_id): "
         "the instruction is unknown"
@@ -111,7 +115,9 @@ def resize_images(images: np.ndarray, size: int) -> np.ndarray:
     return x.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).numpy()
 
 
-def load_samples(paths: Iterable[str | os.PathLike], image_size: int, camera_key: str = "agentview_rgb") -> TraceSamples:
+def load_samples(
+    paths: Iterable[str | os.PathLike], image_size: int, camera_key: str = "agentview_rgb"
+) -> TraceSamples:
     """Query frames and `trace_requery` labels of every labelled demo in the given files/folders."""
     images, instructions, traces, inits, steps = [], [], [], [], []
     resolution = None
@@ -124,9 +130,15 @@ def load_samples(paths: Iterable[str | os.PathLike], image_size: int, camera_key
             )
         # The reader validates the layout; frames are read straight from the official layout so
         # only the query frames are decompressed.
-        with DemoFileReader(path) as reader, h5py.File(path, "r") as raw, h5py.File(sidecar, "r") as labels:
+        with (
+            DemoFileReader(path) as reader,
+            h5py.File(path, "r") as raw,
+            h5py.File(sidecar, "r") as labels,
+        ):
             if labels.attrs.get("coords", "normalized_xy") != "normalized_xy":
-                raise ValueError(f"{sidecar}: coords {labels.attrs['coords']!r}, expected 'normalized_xy'")
+                raise ValueError(
+                    f"{sidecar}: coords {labels.attrs['coords']!r}, expected 'normalized_xy'"
+                )
             instruction = file_instruction(reader.data_attrs, path)
             for key in reader.demo_keys:
                 if key not in labels or not labels[key].attrs.get("complete", False):
@@ -138,14 +150,20 @@ def load_samples(paths: Iterable[str | os.PathLike], image_size: int, camera_key
                     raise ValueError(f"{path}: data/{key}/obs has no {camera_key!r}")
                 frames = raw["data"][key]["obs"][camera_key]
                 if frames.ndim != 4 or frames.shape[-1] != 3:
-                    raise ValueError(f"{path}: data/{key}/obs/{camera_key} has shape {frames.shape}, expected (T, H, W, 3)")
+                    raise ValueError(
+                        f"{path}: data/{key}/obs/{camera_key} has shape {frames.shape}, expected (T, H, W, 3)"
+                    )
                 res = tuple(int(v) for v in frames.shape[1:3])
                 if resolution is None:
                     resolution = res
                 elif res != resolution:
-                    raise ValueError(f"{path}: {camera_key} is {res}, earlier files are {resolution}")
+                    raise ValueError(
+                        f"{path}: {camera_key} is {res}, earlier files are {resolution}"
+                    )
                 # One read per frame: h5py's list indexing is many times slower on chunked data.
-                frame_imgs = to_upright(np.stack([frames[int(t)] for t in t_query]), reader.image_convention)
+                frame_imgs = to_upright(
+                    np.stack([frames[int(t)] for t in t_query]), reader.image_convention
+                )
                 tr = g["trace_requery"][t_query.tolist()]
                 ok = np.all(np.isfinite(tr), axis=(1, 2))
                 attrs = reader.demo_attrs(key)
@@ -156,7 +174,9 @@ def load_samples(paths: Iterable[str | os.PathLike], image_size: int, camera_key
                 inits.append(np.full(int(ok.sum()), init_id))
                 steps.append(t_query[ok])
     if not traces:
-        raise ValueError(f"no labelled demos (complete sidecar groups) in {[str(p) for p in files]}")
+        raise ValueError(
+            f"no labelled demos (complete sidecar groups) in {[str(p) for p in files]}"
+        )
     return TraceSamples(
         np.concatenate(images),
         instructions,
@@ -198,7 +218,7 @@ def tokenize(text: str) -> list[str]:
 @dataclass
 class LearnedPlannerConfig:
     image_size: int = 64
-    channels: tuple[int, ...] = (32, 64, 64, 64)
+    channels: tuple[int, ...] = (16, 32, 64, 64)
     text_dim: int = 64
     hidden: int = 256
     vocabulary: list[str] = field(default_factory=list)  # index 0 is padding / unknown
@@ -221,7 +241,9 @@ class TracePredictor(nn.Module):
             c_in = c
         self.encoder = nn.Sequential(*layers)
         side = cfg.image_size // 2 ** (len(cfg.channels) - 1)
-        self.words = nn.EmbeddingBag(len(cfg.vocabulary) + 1, cfg.text_dim, mode="mean", padding_idx=0)
+        self.words = nn.EmbeddingBag(
+            len(cfg.vocabulary) + 1, cfg.text_dim, mode="mean", padding_idx=0
+        )
         self.film = nn.Linear(cfg.text_dim, 2 * c_in)
         self.head = nn.Sequential(
             nn.Linear(c_in * side * side + cfg.text_dim, cfg.hidden),
@@ -251,7 +273,26 @@ class TracePredictor(nn.Module):
         return 0.5 + out.view(b, N_POINTS, 2)
 
 
-def pixel_errors(pred: np.ndarray, target: np.ndarray, resolution: tuple[int, int]) -> dict[str, float]:
+def random_shift(images: torch.Tensor, traces: torch.Tensor, max_px: int, gen: torch.Generator):
+    """Translate each image by up to `max_px` pixels (edges replicated) and its trace with it."""
+    if max_px <= 0:
+        return images, traces
+    b, h, w, _ = images.shape
+    x = F.pad(images.permute(0, 3, 1, 2).float(), (max_px,) * 4, mode="replicate")
+    d = torch.randint(-max_px, max_px + 1, (b, 2), generator=gen)  # (dx, dy): content moves by +d
+    out = torch.stack(
+        [
+            x[i, :, max_px - dy : max_px - dy + h, max_px - dx : max_px - dx + w]
+            for i, (dx, dy) in enumerate(d.tolist())
+        ]
+    )
+    shifted = traces + d.float()[:, None, :] / torch.tensor([w, h], dtype=torch.float32)
+    return out.round().to(torch.uint8).permute(0, 2, 3, 1), shifted
+
+
+def pixel_errors(
+    pred: np.ndarray, target: np.ndarray, resolution: tuple[int, int]
+) -> dict[str, float]:
     """VABench-V style errors in pixels of an (H, W) frame: mean over traces of per-trace RMSE and MAE."""
     h, w = resolution
     d = np.linalg.norm((pred - target) * np.array([w, h], np.float64), axis=-1)  # (N, 8)
@@ -289,7 +330,9 @@ def save_checkpoint(out: Path, model: TracePredictor, info: dict[str, Any]) -> N
         "coords": "normalized_xy",
         **info,
     }
-    _atomic_write_bytes(out / "config.json", lambda p: Path(p).write_text(json.dumps(config, indent=2)))
+    _atomic_write_bytes(
+        out / "config.json", lambda p: Path(p).write_text(json.dumps(config, indent=2))
+    )
 
 
 def load_model(checkpoint: str | os.PathLike, device: str = "cpu") -> tuple[TracePredictor, dict]:
@@ -315,11 +358,15 @@ def load_model(checkpoint: str | os.PathLike, device: str = "cpu") -> tuple[Trac
 
 
 @torch.no_grad()
-def predict(model: TracePredictor, images: np.ndarray, instructions: Sequence[str], batch: int = 256) -> np.ndarray:
+def predict(
+    model: TracePredictor, images: np.ndarray, instructions: Sequence[str], batch: int = 256
+) -> np.ndarray:
     model.eval()
     device = model.film.weight.device
     out = [
-        model(torch.from_numpy(images[i : i + batch]).to(device), instructions[i : i + batch]).cpu().numpy()
+        model(torch.from_numpy(images[i : i + batch]).to(device), instructions[i : i + batch])
+        .cpu()
+        .numpy()
         for i in range(0, len(images), batch)
     ]
     return np.concatenate(out) if out else np.zeros((0, N_POINTS, 2), np.float32)
@@ -328,13 +375,14 @@ def predict(model: TracePredictor, images: np.ndarray, instructions: Sequence[st
 def train(
     data: Sequence[str | os.PathLike],
     out: str | os.PathLike,
-    steps: int = 3000,
+    steps: int = 2000,
     batch_size: int = 64,
     lr: float = 1e-3,
     image_size: int = 64,
     val_init_states: list[int] | None = None,
     seed: int = 0,
     eval_every: int = 500,
+    shift_px: int = 2,
     resume: bool = True,
     samples: TraceSamples | None = None,
     progress: bool = True,
@@ -343,8 +391,11 @@ def train(
     out = Path(out)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
+    gen = torch.Generator().manual_seed(seed)
     samples = samples if samples is not None else load_samples(data, image_size)
-    holdout = val_init_states if val_init_states is not None else default_holdout(samples.init_state_ids)
+    holdout = (
+        val_init_states if val_init_states is not None else default_holdout(samples.init_state_ids)
+    )
     is_val = np.isin(samples.init_state_ids, holdout)
     train_set, val_set = samples.subset(~is_val), samples.subset(is_val)
     if len(train_set) == 0:
@@ -364,6 +415,7 @@ def train(
             sched.load_state_dict(st["scheduler"])
             start = int(st["step"])
             rng = np.random.default_rng(seed + start)
+            gen = torch.Generator().manual_seed(seed + start)
 
     def info(step: int, metrics: dict) -> dict[str, Any]:
         return {
@@ -372,6 +424,13 @@ def train(
             "val_init_states": [int(i) for i in holdout],
             "num_train_frames": len(train_set),
             "num_val_frames": len(val_set),
+            "train_settings": {
+                "steps": steps,
+                "batch_size": batch_size,
+                "lr": lr,
+                "shift_px": shift_px,
+                "seed": seed,
+            },
             "instructions": sorted(set(samples.instructions)),
             "metrics": metrics,
         }
@@ -381,7 +440,9 @@ def train(
         mean_trace = train_set.traces.mean(axis=0, keepdims=True)
         for name, part in (("train", train_set), ("val", val_set)):
             if len(part):
-                metrics[name] = pixel_errors(predict(model, part.images, part.instructions), part.traces, samples.resolution)
+                metrics[name] = pixel_errors(
+                    predict(model, part.images, part.instructions), part.traces, samples.resolution
+                )
                 metrics[f"{name}_mean_trace_baseline"] = pixel_errors(
                     np.broadcast_to(mean_trace, part.traces.shape), part.traces, samples.resolution
                 )
@@ -393,12 +454,24 @@ def train(
         _atomic_write_bytes(state_path, lambda p: torch.save(payload, p))
 
     metrics: dict[str, Any] = {}
-    bar = tqdm(range(start, steps), desc="train learned planner", initial=start, total=steps, disable=not progress)
+    bar = tqdm(
+        range(start, steps),
+        desc="train learned planner",
+        initial=start,
+        total=steps,
+        disable=not progress,
+    )
     for step in bar:
         model.train()
         idx = rng.integers(0, len(train_set), size=min(batch_size, len(train_set)))
-        pred = model(torch.from_numpy(train_set.images[idx]), [train_set.instructions[i] for i in idx])
-        loss = F.mse_loss(pred, torch.from_numpy(train_set.traces[idx]))
+        images, targets = random_shift(
+            torch.from_numpy(train_set.images[idx]),
+            torch.from_numpy(train_set.traces[idx]),
+            shift_px,
+            gen,
+        )
+        pred = model(images, [train_set.instructions[k] for k in idx])
+        loss = F.mse_loss(pred, targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -448,7 +521,9 @@ class LearnedPlanner(Planner):
         self._settings = {"checkpoint": self.checkpoint, "weights_sha256": digest[:16]}
 
     @classmethod
-    def from_model(cls, model: TracePredictor, resolution: tuple[int, int] | None = None) -> LearnedPlanner:
+    def from_model(
+        cls, model: TracePredictor, resolution: tuple[int, int] | None = None
+    ) -> LearnedPlanner:
         self = cls.__new__(cls)
         self.checkpoint, self.model = "<in memory>", model.eval()
         self.config = {"resolution": list(resolution) if resolution else None}
@@ -458,7 +533,9 @@ class LearnedPlanner(Planner):
     def settings(self) -> dict[str, Any]:
         return dict(self._settings)
 
-    def plan(self, image: np.ndarray, instruction: str, context: PlanContext | None = None) -> Trace:
+    def plan(
+        self, image: np.ndarray, instruction: str, context: PlanContext | None = None
+    ) -> Trace:
         return self.plan_batch([PlanRequest(image, instruction, context)])[0]
 
     def plan_batch(self, requests: Sequence[PlanRequest]) -> list[Trace]:
@@ -468,7 +545,10 @@ class LearnedPlanner(Planner):
         size = self.model.cfg.image_size
         imgs = np.stack([resize_images(check_image(r.image)[None], size)[0] for r in requests])
         with torch.inference_mode():
-            pts = self.model(torch.from_numpy(imgs).to(self.model.film.weight.device), [r.instruction for r in requests])
+            pts = self.model(
+                torch.from_numpy(imgs).to(self.model.film.weight.device),
+                [r.instruction for r in requests],
+            )
         pts = pts.cpu().numpy()
         latency = (time.perf_counter() - t0) / len(requests)
         return [Trace(p, latency_s=latency, meta={"batch_size": len(requests)}) for p in pts]
@@ -477,14 +557,18 @@ class LearnedPlanner(Planner):
 # ---------------------------------------------------------------- command line
 
 
-def evaluate(checkpoint: str | os.PathLike, data: Sequence[str], val_init_states: list[int] | None = None) -> dict:
+def evaluate(
+    checkpoint: str | os.PathLike, data: Sequence[str], val_init_states: list[int] | None = None
+) -> dict:
     model, config = load_model(checkpoint)
     samples = load_samples(data, model.cfg.image_size)
     holdout = val_init_states if val_init_states is not None else config["val_init_states"]
     part = samples.subset(np.isin(samples.init_state_ids, holdout))
     if not len(part):
         raise ValueError(f"no frames from the held-out init states {holdout} in {list(data)}")
-    result = pixel_errors(predict(model, part.images, part.instructions), part.traces, samples.resolution)
+    result = pixel_errors(
+        predict(model, part.images, part.instructions), part.traces, samples.resolution
+    )
     result["latency"] = measure_latency(model, samples)
     result["val_init_states"] = holdout
     result["resolution"] = list(samples.resolution)
@@ -492,21 +576,34 @@ def evaluate(checkpoint: str | os.PathLike, data: Sequence[str], val_init_states
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tracepolicy.planners.learned", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m tracepolicy.planners.learned", description=__doc__.split("\n")[0]
+    )
     sub = ap.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train on HDF5 demos + trace label sidecars")
     t.add_argument("--data", nargs="+", required=True, help="demo files or folders of *_demo.hdf5")
     t.add_argument("--out", required=True, help="checkpoint folder")
-    t.add_argument("--steps", type=int, default=3000)
+    t.add_argument("--steps", type=int, default=2000)
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--image-size", type=int, default=64)
-    t.add_argument("--val-init-states", default="auto", help="held-out init state ids, e.g. 40-49 (auto: last 20%%)")
+    t.add_argument(
+        "--val-init-states",
+        default="auto",
+        help="held-out init state ids, e.g. 40-49 (auto: last 20%%)",
+    )
     t.add_argument("--eval-every", type=int, default=500)
+    t.add_argument(
+        "--shift-px", type=int, default=2, help="random translation augmentation (input pixels)"
+    )
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--no-resume", action="store_true", help="start over even if OUT holds a training state")
+    t.add_argument(
+        "--no-resume", action="store_true", help="start over even if OUT holds a training state"
+    )
     t.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    e = sub.add_parser("evaluate", help="RMSE/MAE (pixels) on held-out init states and latency per query")
+    e = sub.add_parser(
+        "evaluate", help="RMSE/MAE (pixels) on held-out init states and latency per query"
+    )
     e.add_argument("--checkpoint", required=True)
     e.add_argument("--data", nargs="+", required=True)
     e.add_argument("--val-init-states", default=None, help="default: the ids held out in training")
@@ -525,11 +622,16 @@ def main(argv: list[str] | None = None) -> int:
             val_init_states=parse_id_list(args.val_init_states),
             seed=args.seed,
             eval_every=args.eval_every,
+            shift_px=args.shift_px,
             resume=not args.no_resume,
         )
         print(json.dumps(result["metrics"], indent=2))
     else:
-        print(json.dumps(evaluate(args.checkpoint, args.data, parse_id_list(args.val_init_states)), indent=2))
+        print(
+            json.dumps(
+                evaluate(args.checkpoint, args.data, parse_id_list(args.val_init_states)), indent=2
+            )
+        )
     return 0
 
 

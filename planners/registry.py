@@ -23,7 +23,9 @@ def available_planners(config_dir: str | os.PathLike = CONFIG_DIR) -> list[str]:
     return sorted(p.stem for p in Path(config_dir).glob("*.yaml"))
 
 
-def planner_config(name: str, config_dir: str | os.PathLike = CONFIG_DIR, **overrides: Any) -> DictConfig:
+def planner_config(
+    name: str, config_dir: str | os.PathLike = CONFIG_DIR, **overrides: Any
+) -> DictConfig:
     path = Path(config_dir) / f"{name}.yaml"
     if not path.is_file():
         raise ValueError(
@@ -49,12 +51,16 @@ def make_planner(
     else:
         node = OmegaConf.create(dict(cfg) if not isinstance(cfg, DictConfig) else cfg)
         if "_target_" not in node:
-            raise ValueError(f"planner config needs a `_target_` naming the Planner class, got keys {list(node)}")
+            raise ValueError(
+                f"planner config needs a `_target_` naming the Planner class, got keys {list(node)}"
+            )
         if overrides:
             node = OmegaConf.merge(node, overrides)
     planner = instantiate(node, _convert_="all")
     if not isinstance(planner, Planner):
-        raise TypeError(f"{node._target_} built a {type(planner).__name__}, not a tracepolicy Planner")
+        raise TypeError(
+            f"{node._target_} built a {type(planner).__name__}, not a tracepolicy Planner"
+        )
     if cache is None or cache is False:
         return planner
     return CachedPlanner(planner, None if cache is True else cache)

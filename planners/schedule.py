@@ -21,7 +21,9 @@ class TraceSchedule:
 
     def __init__(self, requery_every: int | None = None):
         if requery_every is not None and (
-            isinstance(requery_every, bool) or not isinstance(requery_every, int) or requery_every < 1
+            isinstance(requery_every, bool)
+            or not isinstance(requery_every, int)
+            or requery_every < 1
         ):
             raise ValueError(f"requery_every must be None or an int >= 1, got {requery_every!r}")
         self.requery_every = requery_every
@@ -51,7 +53,9 @@ class PlannerStats:
     failures: dict[str, int] = field(default_factory=lambda: dict.fromkeys(FAILURE_KINDS, 0))
     repaired: int = 0
     latency_sum_s: float = 0.0  # planner time actually spent (cache hits excluded)
-    steps_without_trace: int = 0  # steps at which the policy had no trace (policy `none`, or no valid one yet)
+    steps_without_trace: int = (
+        0  # steps at which the policy had no trace (policy `none`, or no valid one yet)
+    )
     late_queries: int = 0  # queries made after their scheduled step q(t) (should stay 0)
 
     def record(self, trace: Trace) -> None:

@@ -12,6 +12,7 @@ text chosen by a keyword of the prompt: realistic answers with `<think>` reasoni
 
 from __future__ import annotations
 
+import argparse
 import base64
 import io
 import json
@@ -104,11 +105,17 @@ class _Handler(BaseHTTPRequestHandler):
             pass  # the client gave up (timeout): nothing to deliver
 
     def _error(self, status: int, message: str) -> None:
-        self._send(status, {"object": "error", "message": message, "type": "BadRequestError", "code": status})
+        self._send(
+            status,
+            {"object": "error", "message": message, "type": "BadRequestError", "code": status},
+        )
 
     def do_GET(self):
         if self.path.rstrip("/") == "/v1/models":
-            self._send(200, {"object": "list", "data": [{"id": self.server.owner.model, "object": "model"}]})
+            self._send(
+                200,
+                {"object": "list", "data": [{"id": self.server.owner.model, "object": "model"}]},
+            )
         else:
             self._error(404, f"no route {self.path}")
 
@@ -146,7 +153,10 @@ class _Handler(BaseHTTPRequestHandler):
                         "finish_reason": scenario.finish_reason,
                     }
                 ],
-                "usage": {"prompt_tokens": 400, "completion_tokens": len((scenario.text or "").split())},
+                "usage": {
+                    "prompt_tokens": 400,
+                    "completion_tokens": len((scenario.text or "").split()),
+                },
             },
         )
 
@@ -164,8 +174,10 @@ class ChatCompletionsTestServer:
         model: str = "IffYuan/Embodied-R1-3B-v1",
         default: Scenario | None = None,
         expected_image_size: tuple[int, int] | None = (504, 504),
+        port: int = 0,  # 0 = an ephemeral port
     ):
         self.model = model
+        self.port = port
         self.default = default or Scenario(text=ANSWERS["bowl_on_plate"])
         self.expected_image_size = expected_image_size  # (W, H) the requests must carry
         self.routes: list[tuple[str, Scenario]] = []
@@ -200,7 +212,9 @@ class ChatCompletionsTestServer:
         if messages[-1].get("role") != "user" or not isinstance(content, list):
             raise ValueError("the last message must be a user turn with a list of content parts")
         texts = [p.get("text", "") for p in content if p.get("type") == "text"]
-        urls = [p.get("image_url", {}).get("url", "") for p in content if p.get("type") == "image_url"]
+        urls = [
+            p.get("image_url", {}).get("url", "") for p in content if p.get("type") == "image_url"
+        ]
         if len(urls) != 1 or not urls[0].startswith("data:image/"):
             raise ValueError("expected exactly one image_url part holding a base64 data URL")
         try:
@@ -212,9 +226,13 @@ class ChatCompletionsTestServer:
         if self.expected_image_size is not None:
             w, h = self.expected_image_size
             if img.size != (w, h):
-                raise ValueError(f"image is {img.size[0]}x{img.size[1]}, this server expects {w}x{h}")
+                raise ValueError(
+                    f"image is {img.size[0]}x{img.size[1]}, this server expects {w}x{h}"
+                )
             if mm.get("min_pixels") != w * h or mm.get("max_pixels") != w * h:
-                raise ValueError(f"mm_processor_kwargs must pin min_pixels = max_pixels = {w * h}, got {mm}")
+                raise ValueError(
+                    f"mm_processor_kwargs must pin min_pixels = max_pixels = {w * h}, got {mm}"
+                )
         return {
             "model": body["model"],
             "prompt": "\n".join(texts),
@@ -234,9 +252,11 @@ class ChatCompletionsTestServer:
         return f"http://{host}:{port}/v1"
 
     def start(self) -> ChatCompletionsTestServer:
-        self._httpd = _Server(("127.0.0.1", 0), _Handler)
+        self._httpd = _Server(("127.0.0.1", self.port), _Handler)
         self._httpd.owner = self
-        self._thread = threading.Thread(target=self._httpd.serve_forever, name="chat-test-server", daemon=True)
+        self._thread = threading.Thread(
+            target=self._httpd.serve_forever, name="chat-test-server", daemon=True
+        )
         self._thread.start()
         return self
 
@@ -251,3 +271,29 @@ class ChatCompletionsTestServer:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Serve recorded-style Embodied-R1 answers in the foreground (a dry run without a GPU)."""
+    ap = argparse.ArgumentParser(
+        prog="python -m tracepolicy.planners.testing_server", description=main.__doc__
+    )
+    ap.add_argument("--port", type=int, default=8000)
+    ap.add_argument("--answer", default="bowl_on_plate", choices=sorted(ANSWERS))
+    ap.add_argument("--delay-s", type=float, default=0.0, help="seconds before each answer")
+    args = ap.parse_args(argv)
+    server = ChatCompletionsTestServer(
+        default=Scenario(text=ANSWERS[args.answer], delay_s=args.delay_s), port=args.port
+    ).start()
+    print(f"serving {server.model} (test answers) at {server.base_url}; Ctrl-C stops", flush=True)
+    try:
+        server._thread.join()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -87,13 +87,13 @@ def scene(tmp_path_factory):
     com_px = {k: cam.project(np.array(v)).xy for k, v in com.items()}
     T = len(states)
     stages = [
-        {"kind": "pick_place", "object": BOWL, "target": PLATE, "start": 0, "end": T1 - 1},
+        {"kind": "pick_place", "object": BOWL, "target": PLATE, "start": 0, "end": T1},
         {
             "kind": "pick_place",
             "object": CHEESE,
             "target": "flat_stove_1_cook_region",
             "start": T1,
-            "end": T - 1,
+            "end": T,
         },
     ]
 
@@ -132,12 +132,61 @@ def scene(tmp_path_factory):
             "problem_info": json.dumps({"language_instruction": env.instruction}),
         },
     )
-    yield {"ours": ours, "upstream": upstream, "com_px": com_px, "T1": T1, "T": T, "env": env}
+    out = {"ours": ours, "upstream": upstream, "com_px": com_px, "T1": T1, "T": T, "env": env}
+    fallback = write_demo_file(
+        root / "fallback" / f"{name}_demo.hdf5",
+        [_button_demo(env)],
+        {
+            "tracepolicy_suite": SUITE,
+            "tracepolicy_task_id": TASK_ID,
+            "tracepolicy_resolution": [RES, RES],
+        },
+    )
+    out["fallback"] = fallback
+    yield out
     env.close()
 
 
-def _expected(com_px, q, end):
-    return normalize(make_trace(com_px[q : end + 1]), RES)
+def _button_demo(env, T=50):
+    """The gripper reaches over the stove's button (real OSC control) while the button turns in
+    place: a part that barely moves, so its label must follow the gripper."""
+    env.reset(options={"init_state_id": 0})
+    model, data = env.sim.model._model, env.sim.data._data
+    button = model.body("flat_stove_1_button").id
+    hinge = int(model.jnt_qposadr[model.body_jntadr[button]])
+    site = model.site("gripper0_grip_site").id
+    goal = data.xpos[button] + [0, 0, 0.08]
+    states, grip = [], []
+    for t in range(T):
+        data.qpos[hinge] = np.clip((t - 20) / 20, 0, 1) * 1.2
+        env.sim.forward()
+        states.append(env.get_sim_state())
+        grip.append(data.site_xpos[site].copy())
+        action = np.r_[np.clip(15 * (goal - data.site_xpos[site]), -1, 1), 0, 0, 0, -1]
+        env.step_physics(action)
+    stages = [
+        {
+            "kind": "turn_on",
+            "object": "flat_stove_1_button",
+            "target": "flat_stove_1",
+            "start": 0,
+            "end": T,
+        }
+    ]
+    demo = DemoData(
+        actions=np.zeros((T, 7)),
+        states=np.array(states),
+        obs={},
+        rewards=np.zeros(T),
+        dones=np.zeros(T),
+        attrs={"init_state_id": 0, "tracepolicy_stages": stages},
+    )
+    env._grip_px = env.camera_model("agentview").project(np.array(grip)).xy  # for the test
+    return demo
+
+
+def _expected(com_px, q, stop):
+    return normalize(make_trace(com_px[q:stop]), RES)
 
 
 def test_labels_of_our_demo_follow_the_known_paths(scene):
@@ -155,11 +204,11 @@ def test_labels_of_our_demo_follow_the_known_paths(scene):
         np.testing.assert_array_equal(g["stage_id"][()], (np.arange(T) >= T1).astype(np.int32))
         assert not g["fallback"][()].any()
         # Single query: the bowl's whole path; re-query at 30 (still stage 0): from step 30 on.
-        np.testing.assert_allclose(g["trace_once"][T - 1], _expected(bowl, 0, T1 - 1), atol=1e-5)
-        np.testing.assert_allclose(tr[37], _expected(bowl, 30, T1 - 1), atol=1e-5)
+        np.testing.assert_allclose(g["trace_once"][T - 1], _expected(bowl, 0, T1), atol=1e-5)
+        np.testing.assert_allclose(tr[37], _expected(bowl, 30, T1), atol=1e-5)
         # The query at 60 falls in stage 1 (starts at T1 = 61): still the bowl's last step.
         q_stage1 = (T1 // 15 + 1) * 15
-        np.testing.assert_allclose(tr[q_stage1], _expected(cheese, q_stage1, T - 1), atol=1e-5)
+        np.testing.assert_allclose(tr[q_stage1], _expected(cheese, q_stage1, T), atol=1e-5)
         assert json.loads(g.attrs["stages"])[1]["object"] == CHEESE
     # The bowl ends on the plate, the cheese on the stove, each starts on its own mask.
     failed = [c for c in checks if c.passed is False]
@@ -176,10 +225,30 @@ def test_upstream_demo_stages_come_from_motion(scene):
         stages = json.loads(g.attrs["stages"])
         assert [s["object"] for s in stages] == [f"{BOWL}_main", f"{CHEESE}_main"]
         # The bowl stops moving at its last path step; the goal's target comes from the BDDL goal.
-        assert abs(stages[0]["end"] - (T1 - 1)) <= 1 and stages[0]["target"] == PLATE
-        assert stages[1]["end"] == scene["T"] - 1
+        assert abs(stages[0]["end"] - T1) <= 1 and stages[0]["target"] == PLATE
+        assert stages[1]["end"] == scene["T"]
         once = g["trace_once"][0]
-    np.testing.assert_allclose(once, _expected(scene["com_px"][BOWL], 0, T1 - 1), atol=0.01)
+    np.testing.assert_allclose(once, _expected(scene["com_px"][BOWL], 0, T1), atol=0.01)
+
+
+def test_part_that_barely_moves_falls_back_to_the_gripper_path(scene):
+    sidecar, checks = label_file(scene["fallback"], check=True, progress=False, env=scene["env"])
+    grip_px = scene["env"]._grip_px
+    with h5py.File(sidecar, "r") as f:
+        g = f["demo_0"]
+        assert g["fallback"][()].all() and g["fallback_once"][()].all()
+        # Fingers never touch the button here, so the path runs to the end of the stage.
+        np.testing.assert_allclose(
+            g["trace_once"][0], _expected(grip_px, 0, len(grip_px)), atol=1e-5
+        )
+        np.testing.assert_allclose(
+            g["trace_requery"][31], _expected(grip_px, 30, len(grip_px)), atol=1e-5
+        )
+    starts = [c for c in checks if c.name == "start_on_object"]
+    assert starts and all(c.passed for c in starts), starts
+    # The gripper stops 8 cm above the button, so "ends on the goal" must fail here.
+    ends = [c for c in checks if c.name == "end_on_goal"]
+    assert ends and not any(c.passed for c in ends), ends
 
 
 def test_sidecar_is_skipped_when_current_and_redone_when_source_changes(scene, tmp_path):
@@ -220,7 +289,7 @@ def test_interrupted_run_resumes_from_partial_file(scene, tmp_path):
 
 
 def test_bad_stage_metadata_and_unknown_tasks_are_named():
-    with pytest.raises(LabelError, match=r"f.hdf5: .*\[0\] has steps 5\.\.70"):
+    with pytest.raises(LabelError, match=r"f.hdf5: .*\[0\] has steps \[5, 70\)"):
         stages_from_attr(
             [{"kind": "x", "object": "a", "start": 5, "end": 70}], 60, "f.hdf5: demo_0"
         )
@@ -239,8 +308,8 @@ def test_schedule_and_stage_helpers():
     np.testing.assert_array_equal(query_steps_of(4, None), [0, 0, 0, 0])
     stages = stages_from_attr(
         [
-            {"kind": "a", "object": "x", "start": 2, "end": 4},
-            {"kind": "b", "object": "y", "start": 6, "end": 7},
+            {"kind": "a", "object": "x", "start": 2, "end": 5},
+            {"kind": "b", "object": "y", "start": 6, "end": 8},
         ],
         10,
     )
@@ -256,3 +325,18 @@ def test_arc_length_check_fails_on_a_wrongly_sampled_trace():
     bad[[2, 3]] = bad[[3, 2]]
     assert not check_arc_length(path, bad, RES)[0]
     assert check_arc_length(path, index_sampled, RES)[0] is not None
+
+
+def test_contact_sheet_draws_each_first_frame_with_its_trace(scene, tmp_path):
+    import imageio.v3 as iio
+
+    from tracepolicy.data.contact_sheet import ContactSheetConfig, contact_sheet
+
+    cfg = ContactSheetConfig(columns=2, scale=2)
+    out = contact_sheet([scene["ours"]], tmp_path / "sheet.png", cfg, env=scene["env"])
+    sheet = iio.imread(out)
+    assert sheet.shape == (RES * 2, RES * 2 * 2, 3)  # two demos side by side, upscaled x2
+    # The start dot (blue) sits where the bowl's centre of mass projects in the first frame.
+    x, y = (scene["com_px"][BOWL][0] * 2).astype(int)
+    r, g, b = sheet[y, x].astype(int)
+    assert b > 150 and r < 100, (r, g, b)

@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-
 from tracepolicy.planners import CachedPlanner, PlanContext, Planner, PlanRequest, Trace, TraceCache
 
 

@@ -1,10 +1,10 @@
 """Embodied-R1 planner: parsing real-format answers, frame mapping, and the HTTP client end to end."""
 
+import json
 import time
 
 import numpy as np
 import pytest
-
 from tracepolicy.planners import EpisodeTraceTracker, PlanContext, PlanRequest, TraceSchedule
 from tracepolicy.planners.embodied_r1 import (
     VTG_PROMPT,
@@ -17,10 +17,21 @@ from tracepolicy.planners.embodied_r1 import (
 from tracepolicy.planners.embodied_r1_backends import ChatCompletionsClient, PlannerBackendError
 from tracepolicy.planners.embodied_r1_parse import parse_points
 from tracepolicy.planners.testing_server import ANSWERS, ChatCompletionsTestServer, Scenario
+
 from tracepolicy.traces import resample_arc_length
 
 BOWL = np.array(
-    [[196, 287], [214, 262], [238, 244], [265, 236], [292, 239], [318, 250], [338, 268], [352, 290]], float
+    [
+        [196, 287],
+        [214, 262],
+        [238, 244],
+        [265, 236],
+        [292, 239],
+        [318, 250],
+        [338, 268],
+        [352, 290],
+    ],
+    float,
 )
 
 
@@ -30,7 +41,9 @@ BOWL = np.array(
 def test_parse_real_format_answer():
     p = parse_points(ANSWERS["bowl_on_plate"])
     assert p.stage == "json" and p.has_answer_tag and p.has_point_tag
-    np.testing.assert_array_equal(p.points, BOWL)  # not the (196, 287)-style numbers of the reasoning
+    np.testing.assert_array_equal(
+        p.points, BOWL
+    )  # not the (196, 287)-style numbers of the reasoning
 
 
 def test_parse_floats_negatives_and_fallback_stages():
@@ -49,7 +62,9 @@ def test_parse_floats_negatives_and_fallback_stages():
     assert p.stage == "regex" and p.points.shape == (2, 2)
 
 
-@pytest.mark.parametrize("text", ["", None, ANSWERS["junk"], ANSWERS["truncated"], "<answer></answer>"])
+@pytest.mark.parametrize(
+    "text", ["", None, ANSWERS["junk"], ANSWERS["truncated"], "<answer></answer>"]
+)
 def test_parse_junk_finds_nothing(text):
     p = parse_points(text)
     assert p.points is None and p.stage == "none" and p.error
@@ -117,7 +132,9 @@ def test_vlm_frame_round_trip_through_the_real_resize(policy_hw):
 def test_answer_maps_to_the_same_scene_points_at_any_policy_resolution(policy_size):
     planner = EmbodiedR1Planner(base_url="http://127.0.0.1:9/v1")
     trace = planner.trace_from_answer(ANSWERS["bowl_on_plate"])
-    np.testing.assert_allclose(trace.pixels(policy_size, policy_size), BOWL * policy_size / 504, atol=1e-3)
+    np.testing.assert_allclose(
+        trace.pixels(policy_size, policy_size), BOWL * policy_size / 504, atol=1e-3
+    )
 
 
 # ---------------------------------------------------------------- HTTP end to end
@@ -154,7 +171,11 @@ def test_http_request_is_what_vllm_needs(server):
     (req,) = server.requests
     assert req["image_size"] == (504, 504)
     assert req["mm_processor_kwargs"] == {"min_pixels": 504 * 504, "max_pixels": 504 * 504}
-    assert req["temperature"] == 0.0 and req["repetition_penalty"] == 1.05 and req["max_tokens"] == 2048
+    assert (
+        req["temperature"] == 0.0
+        and req["repetition_penalty"] == 1.05
+        and req["max_tokens"] == 2048
+    )
     assert req["prompt"] == planner.prompt("put the bowl on the plate")
 
 
@@ -164,7 +185,11 @@ def test_http_failures_fall_back_and_are_counted(server):
     slow = planner.plan(FRAME, "slow: put the bowl on the plate")
     assert slow.failure == "timeout" and 0.4 < time.perf_counter() - start < 1.4
     broken = planner.plan(FRAME, "broken server")
-    assert broken.failure == "error" and "500" in broken.meta["error"] and "2 attempts" in broken.meta["error"]
+    assert (
+        broken.failure == "error"
+        and "500" in broken.meta["error"]
+        and "2 attempts" in broken.meta["error"]
+    )
     assert planner.plan(FRAME, "bad request").failure == "error"
     flaky = planner.plan(FRAME, "flaky: open the drawer")  # 500 once, then answers: retried
     assert flaky.valid and flaky.meta["attempts"] == 2
@@ -173,11 +198,19 @@ def test_http_failures_fall_back_and_are_counted(server):
     assert repaired.valid and repaired.repaired
 
     # In an episode: re-query every 15 steps, the instruction chosen per query step.
-    instructions = {0: "put the bowl on the plate", 15: "slow: bowl", 30: "broken", 45: "junk", 60: "cream cheese"}
+    instructions = {
+        0: "put the bowl on the plate",
+        15: "slow: bowl",
+        30: "broken",
+        45: "junk",
+        60: "cream cheese",
+    }
     tracker = EpisodeTraceTracker(TraceSchedule(15), on_failure="keep_last")
     held = {}
     for t in range(75):
-        trace = tracker.step(t, lambda t=t: planner.safe_plan(FRAME, instructions[t], PlanContext(step=t)))
+        trace = tracker.step(
+            t, lambda t=t: planner.safe_plan(FRAME, instructions[t], PlanContext(step=t))
+        )
         held[t] = trace
     assert tracker.query_log == [0, 15, 30, 45, 60]
     assert held[16] is held[0] and held[59] is held[0]  # failures keep the last valid trace
@@ -188,23 +221,48 @@ def test_http_failures_fall_back_and_are_counted(server):
 
 
 def test_connection_refused_is_an_error_not_a_crash():
-    planner = EmbodiedR1Planner(base_url="http://127.0.0.1:9/v1", timeout_s=0.5, max_retries=1, retry_backoff_s=0.01)
+    planner = EmbodiedR1Planner(
+        base_url="http://127.0.0.1:9/v1", timeout_s=0.5, max_retries=1, retry_backoff_s=0.01
+    )
     trace = planner.plan(FRAME, "put the bowl on the plate")
     assert trace.failure == "error" and "ConnectError" in trace.meta["error"]
 
 
 def test_batch_runs_concurrently_within_the_limit(server):
-    server.routes.insert(0, ("wait", Scenario(text=ANSWERS["bowl_on_plate"], delay_s=0.3)))
+    server.routes.insert(0, ("wait", Scenario(text=ANSWERS["bowl_on_plate"], delay_s=1.0)))
     reqs = [PlanRequest(FRAME, f"wait {i}", PlanContext(step=0)) for i in range(4)]
     planner = _planner(server, timeout_s=5.0, max_concurrency=4)
     start = time.perf_counter()
     out = planner.plan_batch(reqs)
     elapsed = time.perf_counter() - start
-    assert all(t.valid for t in out) and elapsed < 0.9  # ~0.3 s in parallel, not 1.2 s in series
+    assert all(t.valid for t in out) and elapsed < 2.5  # ~1 s in parallel, not 4 s in series
     serial = _planner(server, timeout_s=5.0, max_concurrency=1)
     start = time.perf_counter()
     serial.plan_batch(reqs[:2])
-    assert time.perf_counter() - start >= 0.6
+    assert time.perf_counter() - start >= 2.0
+
+
+def test_command_line_asks_the_server_and_draws(server, tmp_path, capsys):
+    from PIL import Image
+    from tracepolicy.planners.embodied_r1 import main
+
+    Image.fromarray(FRAME).save(tmp_path / "frame.png")
+    assert ChatCompletionsClient(base_url=server.base_url).served_models() == [
+        "IffYuan/Embodied-R1-3B-v1"
+    ]
+    args = [
+        "--image",
+        str(tmp_path / "frame.png"),
+        "--base-url",
+        server.base_url,
+        "--draw",
+        str(tmp_path / "d.png"),
+    ]
+    assert main([*args, "--instruction", "put the bowl on the plate"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(out["points_px"], BOWL * 128 / 504, atol=0.06)
+    assert np.asarray(Image.open(tmp_path / "d.png")).shape == (128, 128, 3)
+    assert main([*args, "--instruction", "junk"]) == 1  # unparseable answer: non-zero exit
 
 
 def test_server_rejects_an_unpinned_request(server):

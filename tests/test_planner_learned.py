@@ -1,15 +1,12 @@
 """The learned planner on small files in the real formats (official HDF5 layout + label sidecar)."""
 
 import json
+import zlib
 
 import h5py
 import numpy as np
 import pytest
 import torch
-
-from tracepolicy.data.hdf5 import DemoData, write_demo_file
-from tracepolicy.images import from_upright
-from tracepolicy.paths import trace_sidecar
 from tracepolicy.planners import PlanContext, make_planner
 from tracepolicy.planners.learned import (
     LearnedPlanner,
@@ -21,6 +18,10 @@ from tracepolicy.planners.learned import (
     predict,
 )
 
+from tracepolicy.data.hdf5 import DemoData, write_demo_file
+from tracepolicy.images import from_upright
+from tracepolicy.paths import trace_sidecar
+
 K, T, SIZE = 15, 45, 128
 TASKS = {
     "put_the_block_on_the_left_plate": ("put the red block on the left plate", (0.2, 0.75)),
@@ -29,7 +30,9 @@ TASKS = {
 
 
 YY, XX = np.mgrid[0:SIZE, 0:SIZE] + 0.5  # pixel centres
-TABLE = np.stack([90 + 20 * np.sin(XX / 9.0), 80 + 10 * np.cos(YY / 7.0), 70 + 0 * XX], -1).astype(np.uint8)
+TABLE = np.stack([90 + 20 * np.sin(XX / 9.0), 80 + 10 * np.cos(YY / 7.0), 70 + 0 * XX], -1).astype(
+    np.uint8
+)
 for _px in (0.2, 0.8):
     TABLE[np.hypot(XX - _px * SIZE, YY - 0.75 * SIZE) < 12] = (220, 220, 220)
 
@@ -43,7 +46,7 @@ def _frame(obj_xy):
 
 
 def _write_task(folder, name, instruction, target, convention, n_demos=10):
-    rng = np.random.default_rng(abs(hash(name)) % 2**31)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))  # stable across runs
     demos, labels = [], []
     for i in range(n_demos):
         start = rng.uniform([0.3, 0.2], [0.7, 0.45])
@@ -61,12 +64,30 @@ def _write_task(folder, name, instruction, target, convention, n_demos=10):
             "ee_pos": np.zeros((T, 3)),
             "ee_ori": np.zeros((T, 3)),
         }
-        attrs = {"num_samples": T, "model_file": "<mujoco/>", "init_state": np.zeros(10), "init_state_id": i}
-        demos.append(DemoData(np.zeros((T, 7)), np.zeros((T, 10)), obs, np.zeros(T), np.zeros(T), np.zeros((T, 9)), attrs))
+        attrs = {
+            "num_samples": T,
+            "model_file": "<mujoco/>",
+            "init_state": np.zeros(10),
+            "init_state_id": i,
+        }
+        demos.append(
+            DemoData(
+                np.zeros((T, 7)),
+                np.zeros((T, 10)),
+                obs,
+                np.zeros(T),
+                np.zeros(T),
+                np.zeros((T, 9)),
+                attrs,
+            )
+        )
         labels.append((traces, q, np.repeat(traces[:1], T, 0)))
     data_attrs = {
         "env_args": {"env_name": "Libero_Tabletop_Manipulation"},
-        "problem_info": {"problem_name": "libero_tabletop_manipulation", "language_instruction": instruction},
+        "problem_info": {
+            "problem_name": "libero_tabletop_manipulation",
+            "language_instruction": instruction,
+        },
         "bddl_file_name": f"libero_goal/{name}.bddl",
         "bddl_file_content": "(define)",
     }
@@ -74,8 +95,14 @@ def _write_task(folder, name, instruction, target, convention, n_demos=10):
         data_attrs["tracepolicy_image_convention"] = "upright"
     path = write_demo_file(folder / f"{name}_demo.hdf5", demos, data_attrs)
     with h5py.File(trace_sidecar(path), "w") as f:
-        f.attrs.update(camera="agentview", image_convention="upright", coords="normalized_xy", requery_every=K,
-                       source_file=path.name, labeller_version="test")
+        f.attrs.update(
+            camera="agentview",
+            image_convention="upright",
+            coords="normalized_xy",
+            requery_every=K,
+            source_file=path.name,
+            labeller_version="test",
+        )
         for i, (tr, q, once) in enumerate(labels):
             g = f.create_group(f"demo_{i}")
             g["trace_requery"], g["query_step_requery"] = tr, q.astype(np.int32)
@@ -116,8 +143,23 @@ def test_missing_sidecar_is_a_clear_error(tmp_path, data_dir):
 def test_train_reduces_error_checkpoint_reloads_and_resumes(data_dir, tmp_path, capsys):
     torch.set_num_threads(1)
     ckpt = tmp_path / "ckpt"
-    args = ["train", "--data", str(data_dir), "--out", str(ckpt), "--image-size", "32", "--batch-size", "32",
-            "--lr", "3e-3", "--val-init-states", "8-9", "--eval-every", "0"]
+    args = [
+        "train",
+        "--data",
+        str(data_dir),
+        "--out",
+        str(ckpt),
+        "--image-size",
+        "32",
+        "--batch-size",
+        "32",
+        "--lr",
+        "3e-3",
+        "--val-init-states",
+        "8-9",
+        "--eval-every",
+        "0",
+    ]
     assert main([*args, "--steps", "1"]) == 0
     untrained = json.loads((ckpt / "config.json").read_text())["metrics"]
     assert main([*args, "--steps", "100"]) == 0  # resumes from step 1
@@ -128,7 +170,9 @@ def test_train_reduces_error_checkpoint_reloads_and_resumes(data_dir, tmp_path, 
     assert m["train"]["rmse_px"] < 0.5 * untrained["train"]["rmse_px"]
     assert m["val"]["rmse_px"] < 0.7 * untrained["val"]["rmse_px"]
     assert m["val"]["mae_px"] <= m["val"]["rmse_px"] + 1e-6
-    assert m["val"]["rmse_px"] < m["val_mean_trace_baseline"]["rmse_px"]  # better than a constant trace
+    assert (
+        m["val"]["rmse_px"] < m["val_mean_trace_baseline"]["rmse_px"]
+    )  # better than a constant trace
     assert m["latency"]["median_s"] < 0.5
 
     # The checkpoint evaluates alone, and as a planner built by name.
@@ -149,13 +193,17 @@ def test_train_reduces_error_checkpoint_reloads_and_resumes(data_dir, tmp_path, 
     capsys.readouterr()
     assert main(["evaluate", "--checkpoint", str(ckpt), "--data", str(data_dir)]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["val_init_states"] == [8, 9] and report["rmse_px"] == pytest.approx(m["val"]["rmse_px"], rel=1e-4)
+    assert report["val_init_states"] == [8, 9] and report["rmse_px"] == pytest.approx(
+        m["val"]["rmse_px"], rel=1e-4
+    )
 
 
 def planner_request(samples, i):
     from tracepolicy.planners import PlanRequest
 
-    return PlanRequest(samples.images[i], samples.instructions[i], PlanContext(step=int(samples.steps[i])))
+    return PlanRequest(
+        samples.images[i], samples.instructions[i], PlanContext(step=int(samples.steps[i]))
+    )
 
 
 def test_id_lists():
@@ -163,3 +211,18 @@ def test_id_lists():
     assert parse_id_list("auto") is None
     with pytest.raises(ValueError, match="init-state list"):
         parse_id_list("forty")
+
+
+def test_shift_augmentation_moves_the_trace_with_the_image():
+    from tracepolicy.planners.learned import random_shift
+
+    img = np.zeros((4, 32, 32, 3), np.uint8)
+    img[:, 10:12, 20:22] = 255  # marker centred at continuous (21, 11)
+    trace = np.tile(np.array([[21 / 32, 11 / 32]], np.float32), (4, 8, 1))
+    out, moved = random_shift(
+        torch.from_numpy(img), torch.from_numpy(trace), 3, torch.Generator().manual_seed(1)
+    )
+    for im, tr in zip(out.numpy(), moved.numpy(), strict=True):
+        ys, xs = np.nonzero(im[..., 0] > 127)
+        np.testing.assert_allclose([xs.mean() + 0.5, ys.mean() + 0.5], tr[0] * 32, atol=1e-5)
+    assert not np.allclose(moved.numpy(), trace)  # it did move something

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from tracepolicy.planners import EpisodeTraceTracker, PlanContext, Planner, Trace, TraceSchedule
 
 
@@ -39,7 +38,17 @@ def run_episode(planner, tracker, num_steps):
 def test_query_step_rule_matches_labels():
     once, every15 = TraceSchedule(None), TraceSchedule(15)
     assert [once.query_step(t) for t in (0, 1, 14, 15, 299)] == [0, 0, 0, 0, 0]
-    assert [every15.query_step(t) for t in (0, 1, 14, 15, 16, 29, 30, 44, 45)] == [0, 0, 0, 15, 15, 15, 30, 30, 45]
+    assert [every15.query_step(t) for t in (0, 1, 14, 15, 16, 29, 30, 44, 45)] == [
+        0,
+        0,
+        0,
+        15,
+        15,
+        15,
+        30,
+        30,
+        45,
+    ]
     assert every15.query_steps(50) == [0, 15, 30, 45]
     assert once.query_steps(50) == [0]
     for bad in (0, -3, 2.5, True):

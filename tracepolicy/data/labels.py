@@ -39,6 +39,9 @@ MOTION_SPEED_M = 0.001
 MOTION_GAP_STEPS = 10
 CONTACT_MIN_STEPS = 3
 GRIP_SITE = "gripper0_grip_site"
+# Stages whose goal is a place (their target's mask is the goal region); for the others (open,
+# close, turn) the goal is the part's own pose at the end of its path.
+PLACEMENT_KINDS = ("pick_place", "push", "move")
 _ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_")
 _MOVABLE_JOINTS = (0, 2, 3)  # mjJNT_FREE, mjJNT_SLIDE, mjJNT_HINGE
 
@@ -351,13 +354,14 @@ def label_track(
         if q not in cache:
             s = stage_ids[q]
             st, c = stages[s], cols[s]
+            stop = max(st.end, q + 1)  # steps after the last stage: the object where it ended
             if barely[s]:
                 # Gripper to and through the contact: up to the last touch of the part, if any.
-                touch = np.flatnonzero(track.contact[q : st.end, c])
-                end = q + int(touch[-1]) if len(touch) else st.end - 1
+                touch = np.flatnonzero(track.contact[q:stop, c])
+                end = q + int(touch[-1]) if len(touch) else stop - 1
                 path = grip_xy[q : end + 1]
             else:
-                path = com_xy[q : st.end, c]
+                path = com_xy[q:stop, c]
             paths[q] = (path, barely[s])
             cache[q] = (normalize(make_trace(path, N_POINTS), size), barely[s])
         return cache[q]
@@ -538,10 +542,12 @@ def check_demo(
         env.sim.set_state_from_flattened(states[q])
         env.sim.forward()
         start_geoms = gripper if fallback else subtree_geoms(model, part)
-        ok, dist = point_on_mask(trace_px[0], body_mask(env, start_geoms, camera), tol_px)
+        # The grip point sits between the (open) fingers, not on them: twice the tolerance.
+        start_tol = 2 * tol_px if fallback else tol_px
+        ok, dist = point_on_mask(trace_px[0], body_mask(env, start_geoms, camera), start_tol)
         what = "gripper" if fallback else stage.object
         out.append(LabelCheck(demo, q, "start_on_object", ok, f"{dist:.1f} px from {what}"))
-        if stage.target:
+        if stage.target and stage.kind in PLACEMENT_KINDS:
             try:
                 goal = resolve_body(model, stage.target)
             except LabelError as e:
@@ -812,7 +818,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = OmegaConf.merge(
         OmegaConf.structured(LabelConfig), OmegaConf.from_dotlist(list(argv or []))
     )
-    cfg = LabelConfig(**OmegaConf.to_object(cfg).__dict__)
+    cfg: LabelConfig = OmegaConf.to_object(cfg)
     all_checks = []
     for path in demo_files(cfg):
         sidecar, checks = label_file(

@@ -28,10 +28,43 @@ class SinusoidalStepEmbedding(nn.Module):
         return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
+class Conv1d(nn.Conv1d):
+    """nn.Conv1d that runs small no-grad batches as one im2col matmul.
+
+    At batch < 16 PyTorch's CPU dispatch falls back to its slow reference convolution; sampling
+    runs batch 1, so this is the path that sets the action-chunk latency. Same weights, same result.
+    """
+
+    def forward(self, x: Tensor) -> Tensor:
+        if torch.is_grad_enabled() or x.shape[0] >= 16 or x.device.type != "cpu" or self.stride != (1,):
+            return super().forward(x)
+        (k,), (pad,) = self.kernel_size, self.padding
+        b, _, t = x.shape
+        cols = F.pad(x, (pad, pad)).unfold(2, k, 1).transpose(1, 2).reshape(b * t, -1)
+        weight = self.weight.reshape(self.out_channels, -1).t()
+        out = cols @ weight if self.bias is None else torch.addmm(self.bias, cols, weight)
+        return out.reshape(b, t, -1).transpose(1, 2)
+
+
+class ConvTranspose1d(nn.ConvTranspose1d):
+    """nn.ConvTranspose1d with the same small-batch matmul path (x^T W, then col2im by F.fold)."""
+
+    def forward(self, x: Tensor, output_size: list[int] | None = None) -> Tensor:
+        if torch.is_grad_enabled() or x.shape[0] >= 16 or x.device.type != "cpu" or output_size:
+            return super().forward(x, output_size)
+        (k,), (stride,), (pad,) = self.kernel_size, self.stride, self.padding
+        b, c, t = x.shape
+        cols = (x.transpose(1, 2) @ self.weight.reshape(c, -1)).transpose(1, 2)  # (B, O*K, T)
+        t_out = (t - 1) * stride - 2 * pad + k + self.output_padding[0]
+        out = F.fold(cols, (1, t_out), (1, k), stride=(1, stride), padding=(0, pad))
+        out = out.reshape(b, self.out_channels, t_out)
+        return out if self.bias is None else out + self.bias[:, None]
+
+
 class ConvGroupNormMish(nn.Sequential):
     def __init__(self, c_in: int, c_out: int, kernel_size: int, n_groups: int):
         super().__init__(
-            nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
+            Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(n_groups, c_out),
             nn.Mish(),
         )
@@ -47,7 +80,7 @@ class FiLMResBlock(nn.Module):
         self.film_width = 2 * c_out if film_scale else c_out
         self.conv1 = ConvGroupNormMish(c_in, c_out, kernel_size, n_groups)
         self.conv2 = ConvGroupNormMish(c_out, c_out, kernel_size, n_groups)
-        self.residual = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+        self.residual = Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: Tensor, film: Tensor) -> Tensor:
         out = self.conv1(x)
@@ -90,11 +123,11 @@ class ConditionalUnet1d(nn.Module):
         self.mid = nn.ModuleList([block(down_dims[-1], down_dims[-1]) for _ in range(2)])
         self.up = nn.ModuleList()
         for c_out, c_in in reversed(in_out[1:]):
-            resample = nn.ConvTranspose1d(c_out, c_out, 4, 2, 1)
+            resample = ConvTranspose1d(c_out, c_out, 4, 2, 1)
             self.up.append(nn.ModuleList([block(2 * c_in, c_out), block(c_out, c_out), resample]))
         self.final = nn.Sequential(
             ConvGroupNormMish(down_dims[0], down_dims[0], kernel_size, n_groups),
-            nn.Conv1d(down_dims[0], action_dim, 1),
+            Conv1d(down_dims[0], action_dim, 1),
         )
 
         self.blocks = [m for m in self.modules() if isinstance(m, FiLMResBlock)]

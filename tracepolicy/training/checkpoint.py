@@ -93,6 +93,7 @@ def save_checkpoint(
     ckpt_root.mkdir(parents=True, exist_ok=True)
     name = f"{step:06d}"
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=ckpt_root))
+    tmp.chmod(0o755)  # mkdtemp makes it private; checkpoints are meant to be shared
     try:
         raw = _state_dict_for_safetensors(policy)
         if ema is not None:

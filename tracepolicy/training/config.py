@@ -97,7 +97,8 @@ class TrainConfig:
     wandb: WandbConfig = field(default_factory=WandbConfig)
     preset_name: str = "custom"
     batch_size: int = 64  # per process
-    steps: int = 100_000
+    steps: int = 100_000  # the schedule's length
+    stop_after: int | None = None  # end this invocation at this step (time-boxed jobs); resume=true goes on
     seed: int = 0
     log_every: int = 100
     save_every: int = 10_000

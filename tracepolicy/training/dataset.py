@@ -183,7 +183,7 @@ class DemoDataset:
             if required:
                 raise FileNotFoundError(
                     f"trace sidecar not found: {path} (label it with `python -m tracepolicy.data label "
-                    f"files={demo_path}`, or train with trace=none)"
+                    f"path={demo_path}`, or train with trace=none)"
                 )
             return None
         try:
@@ -198,7 +198,8 @@ class DemoDataset:
                 raise DemoFileError(f"{path}: attr '{attr}' is {got!r}; expected {expected!r}")
         if self.requery_every is not None:
             k = f.attrs.get("requery_every")
-            if k is None or int(k) != int(self.requery_every):
+            k = None if k is None else int(k)
+            if k != int(self.requery_every):
                 f.close()
                 raise DemoFileError(
                     f"{path}: labelled with requery_every={k!r}, but training asks for {self.requery_every}; "

@@ -143,6 +143,7 @@ def _write_resolved_config(cfg: DictConfig, run_dir: Path) -> None:
     fd, tmp = tempfile.mkstemp(prefix=".config.", suffix=".yaml", dir=run_dir)
     os.close(fd)
     OmegaConf.save(cfg, tmp, resolve=True)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, run_dir / "config.yaml")
 
 
@@ -260,7 +261,8 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
     )
     t0, samples = time.perf_counter(), 0
     try:
-        for step in range(start_step, cfg.steps):
+        end = cfg.steps if cfg.stop_after is None else min(cfg.steps, int(cfg.stop_after))
+        for step in range(start_step, end):
             global_idx = sampler.global_indices(step)
             traces = dataset.traces_for(global_idx, sampler.augmentation_rng(step))
             local = sampler.local_slice
@@ -282,7 +284,7 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
                 bar.set_postfix(loss=f"{loss:.4f}")
                 logger.log(done, metrics)
                 t0, samples = time.perf_counter(), 0
-            if done % cfg.save_every == 0 or done == cfg.steps:
+            if done % cfg.save_every == 0 or done == end:
                 if rank == 0:
                     last = checkpoint(done)
                 barrier()

@@ -9,7 +9,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from tracepolicy.paths import dataset_dir, trace_sidecar
+from tracepolicy.paths import dataset_dir
 from tracepolicy.training.augment import TraceAugmentation
 from tracepolicy.training.config import episode_limit, requery_every
 from tracepolicy.training.dataset import DemoDataset, trace_key
@@ -72,15 +72,15 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
             render_profile=cfg.data.render_profile,
             root=Path(cfg.data.root) if cfg.data.root else None,
         )
-    if need_traces:
-        unlabelled = [f for f in files if not trace_sidecar(f).is_file()]
-        if unlabelled and cfg.data.generate:
-            from tracepolicy.data import labels
+    if need_traces and cfg.data.generate:
+        from tracepolicy.data import labels
 
-            k = requery_every(cfg)
-            for f in unlabelled:
+        # label_file skips an up-to-date sidecar and relabels a stale one (another requery_every).
+        k = requery_every(cfg) or labels.DEFAULT_REQUERY_EVERY
+        for f in files:
+            if not labels.sidecar_is_current(f, requery_every=k):
                 print(f"labelling traces of {f} ...")
-                _call_with_supported(labels.label_file, path=f, requery_every=k or labels.DEFAULT_REQUERY_EVERY)
+                labels.label_file(f, requery_every=k, progress=cfg.progress)
     return files
 
 

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from . import skills
-from .affordances import handle_grasp, object_grasp
+from .affordances import Grasp, handle_grasp, object_grasp
 from .plan import Stage, _articulated_object, _articulation_joints, articulation_is, plan_task
 from .scene import Scene
 from .skills import CLOSE, OPEN, SkillContext
@@ -155,6 +155,7 @@ class ScriptedExpert:
         return d, goal
 
     def _open_close(self, stage: Stage):
+        """Drawers: take the handle from the front with a sideways gripper and pull; push to close."""
         scene, ctx = self.scene, self.ctx
         if self.env.sim.model.jnt_type[self.env.sim.model.joint_name2id(stage.joint)] != 2:
             ctx.log.append(f"{stage.joint} is not a slide joint: only drawers are supported")
@@ -162,71 +163,82 @@ class ScriptedExpert:
         pull, goal_q = self._open_direction(stage)
         state = "open" if stage.kind == "open" else "close"
         for _attempt in range(2):
-            travel = abs(goal_q - scene.joint_qpos(stage.joint)) + 0.015
-            handle = handle_grasp(scene, stage.object, pull)
+            travel = abs(goal_q - scene.joint_qpos(stage.joint)) + 0.02
+            handle = handle_grasp(scene, stage.object, pull).pos
+            handle = handle + self.rng.uniform(-0.004, 0.004, size=3) * [1, 0, 1]
             if stage.kind == "open":
-                g = type(handle)(handle.pos + np.array([0, 0, self.rng.uniform(-0.003, 0.003)]), handle.finger_dir, "handle")
-                ok = yield from skills.grasp(ctx, g, stage.object, approach=0.06)
-                if ok:
-                    end = scene.eef_pos + pull * travel
-                    yield from skills.slide(ctx, list(np.linspace(scene.eef_pos, end, 4)[1:]), speed=0.5)
-                yield from skills.release(ctx, retreat=0.06)
+                ctx.gripper = OPEN
+                ctx.orientation = skills.side_orientation(scene, -pull)
+                front = handle + pull * self.rng.uniform(0.10, 0.14)
+                yield from skills.move_to(ctx, front + [0, 0, 0.03], tol=0.02, max_steps=60)
+                yield from skills.move_to(ctx, front, tol=0.01, max_steps=40)
+                yield from skills.move_to(
+                    ctx, handle + pull * 0.012, tol=0.008, max_steps=30, speed=0.5
+                )
+                yield from skills.hold(ctx, 12, CLOSE)
+                end = scene.eef_pos + pull * travel
+                yield from skills.slide(ctx, list(np.linspace(scene.eef_pos, end, 5)[1:]), speed=0.5)
+                yield from skills.hold(ctx, 6, OPEN)
+                yield from skills.move_to(ctx, scene.eef_pos + pull * 0.08, tol=0.02, max_steps=30)
             else:
                 ctx.gripper = CLOSE
+                ctx.orientation = None
                 ctx.yaw = skills.yaw_for_fingers(np.array([-pull[1], pull[0]]))
-                front = handle.pos + pull * 0.04
+                front = handle + pull * 0.04
                 yield from skills.move_to(ctx, front + np.array([0, 0, 0.08]), tol=0.015)
                 yield from skills.move_to(ctx, front, tol=0.01, speed=0.6)
                 end = front - pull * (travel + 0.04)
                 yield from skills.slide(ctx, list(np.linspace(front, end, 4)[1:]), speed=0.6)
                 yield from skills.move_to(ctx, scene.eef_pos + pull * 0.05 + [0, 0, 0.06], tol=0.02)
+            ctx.orientation = None
             if articulation_is(self.env, scene, stage.target, state):
                 return True
+            ctx.log.append(f"{stage.kind} {stage.joint}: q={scene.joint_qpos(stage.joint):.3f}")
         return False
 
     # -- knobs -----------------------------------------------------------------------------------
     def _turn(self, stage: Stage):
-        """Sweep a closed finger round a vertical-axis knob, pushing the tall end of its handle."""
+        """Knobs on a vertical axis: grasp the knob's raised handle top-down and twist the wrist."""
         scene, ctx = self.scene, self.ctx
-        obj = _articulated_object(self.env, stage.target)
-        props = obj.object_properties["articulation"]
-        on_q = float(np.mean(props["default_turnon_ranges"]))
-        off_q = float(np.mean(props["default_turnoff_ranges"]))
+        props = _articulated_object(self.env, stage.target).object_properties["articulation"]
         want = "turnon" if stage.kind == "turn_on" else "turnoff"
-        goal_q = min(props["default_turnon_ranges"]) + 0.3 if want == "turnon" else off_q
-        sign = np.sign(goal_q - scene.joint_qpos(stage.joint)) or np.sign(on_q - off_q)
-        anchor = scene.joint_anchor_world(stage.joint)
+        if want == "turnon":
+            goal_q = min(props["default_turnon_ranges"]) + self.rng.uniform(0.25, 0.4)
+        else:
+            goal_q = float(np.mean(props["default_turnoff_ranges"]))
+        axis = scene.joint_axis_world(stage.joint)
+        if abs(axis[2]) < 0.9:
+            ctx.log.append(f"{stage.joint}: only knobs turning about a vertical axis are supported")
+            return False
         geoms = scene.collision_geoms(stage.object, subtree=False)
         tops = np.array([scene.geom_corners([g])[:, 2].max() for g in geoms])
         lever = [g for g, t in zip(geoms, tops, strict=True) if t >= tops.max() - 0.02]
-        base_top = max([t for t in tops if t < tops.max() - 0.02], default=anchor[2])
+        base_top = max([t for t in tops if t < tops.max() - 0.02], default=tops.min())
         pts = scene.geom_corners(lever)
-        rel = pts[:, :2] - anchor[:2]
-        r = np.linalg.norm(rel, axis=1)
-        # The lever end farther along +x (away from the robot base) leaves room to sweep.
-        ends = rel[r > 0.8 * r.max()]
-        end = ends[np.argmax(ends[:, 0])]
-        theta0 = np.arctan2(end[1], end[0])
-        radius = 0.8 * np.linalg.norm(end)
-        z = (base_top + tops.max()) / 2 + 0.004
-        ctx.gripper = CLOSE
-        q0 = scene.joint_qpos(stage.joint)
-
-        def on_arc(theta):
-            return np.array([*(anchor[:2] + radius * np.array([np.cos(theta), np.sin(theta)])), z])
-
+        centre = (pts.min(0) + pts.max(0)) / 2
+        # The handle's long axis: the direction of the corner farthest from its centre.
+        far = pts[np.argmax(np.linalg.norm(pts[:, :2] - centre[:2], axis=1))][:2] - centre[:2]
+        finger = np.array([-far[1], far[0]])  # close across the handle
+        z = min(base_top + 0.02, tops.max() - 0.006)
         for _attempt in range(2):
-            start = theta0 + sign * (scene.joint_qpos(stage.joint) - q0) - sign * 0.8
-            yield from skills.move_to(ctx, on_arc(start) + [0, 0, 0.08], tol=0.015)
-            yield from skills.move_to(ctx, on_arc(start), tol=0.008, speed=0.5)
-            for k in range(1, 16):
-                if articulation_is(self.env, scene, stage.target, want) and (
-                    abs(scene.joint_qpos(stage.joint) - goal_q) < 0.2
-                    or sign * (scene.joint_qpos(stage.joint) - goal_q) > 0
-                ):
+            q = scene.joint_qpos(stage.joint)
+            sign = np.sign(goal_q - q) * np.sign(axis[2])
+            g = Grasp(np.array([*centre[:2], z]), finger / np.linalg.norm(finger), "handle")
+            yield from skills.grasp(ctx, g, stage.object, approach=0.06)
+            yaw0, q_start = ctx.yaw, scene.joint_qpos(stage.joint)
+            for _ in range(60):
+                q = scene.joint_qpos(stage.joint)
+                done = articulation_is(self.env, scene, stage.target, want)
+                if done and abs(q - q_start) >= abs(goal_q - q_start):
                     break
-                yield from skills.move_to(ctx, on_arc(start + sign * 0.15 * k), tol=0.006, max_steps=8, speed=0.5)
+                if abs(ctx.yaw - yaw0) > 1.6:
+                    break
+                ctx.yaw += sign * 0.06
+                yield ctx.action(g.pos)
+            yield from skills.hold(ctx, 6, OPEN)
             yield from skills.move_to(ctx, scene.eef_pos + np.array([0, 0, 0.08]), tol=0.02)
+            ctx.yaw = 0.0
             if articulation_is(self.env, scene, stage.target, want):
                 return True
+            ctx.log.append(f"{stage.kind} {stage.joint}: q={scene.joint_qpos(stage.joint):.3f}")
         return False

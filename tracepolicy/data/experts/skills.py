@@ -32,6 +32,7 @@ class SkillContext:
     speed: float = 1.0  # largest |action| on the position axes
     yaw: float = 0.0  # gripper yaw about world z relative to TOP_DOWN
     gripper: float = OPEN
+    orientation: np.ndarray | None = None  # explicit eef rotation (side grasps); None: top-down + yaw
     log: list[str] = field(default_factory=list)
 
     def action(self, target: np.ndarray, speed: float | None = None) -> np.ndarray:
@@ -43,7 +44,9 @@ class SkillContext:
         return a
 
     def rotation_error(self) -> np.ndarray:
-        desired = Rotation.from_euler("z", self.yaw).as_matrix() @ TOP_DOWN
+        desired = self.orientation
+        if desired is None:
+            desired = Rotation.from_euler("z", self.yaw).as_matrix() @ TOP_DOWN
         return Rotation.from_matrix(desired @ self.scene.eef_mat.T).as_rotvec()
 
 
@@ -51,6 +54,21 @@ def yaw_for_fingers(finger_dir: np.ndarray) -> float:
     """Gripper yaw that makes the fingers close along `finger_dir` (the smaller of two turns)."""
     angle = np.arctan2(finger_dir[1], finger_dir[0]) - np.pi / 2  # TOP_DOWN closes along +y
     return float((angle + np.pi / 2) % np.pi - np.pi / 2)
+
+
+def side_orientation(scene: Scene, pointing: np.ndarray) -> np.ndarray:
+    """An eef rotation pointing the gripper along `pointing` with the fingers closing vertically."""
+    z = np.asarray(pointing, dtype=float) / np.linalg.norm(pointing)
+    best, best_angle = None, np.inf
+    for up in (1.0, -1.0):
+        x = np.array([0.0, 0.0, up])
+        x = x - z * (x @ z)
+        x /= np.linalg.norm(x)
+        rot = np.column_stack([x, np.cross(z, x), z])
+        angle = np.linalg.norm(Rotation.from_matrix(rot @ scene.eef_mat.T).as_rotvec())
+        if angle < best_angle:
+            best, best_angle = rot, angle
+    return best
 
 
 def move_to(
@@ -80,6 +98,7 @@ def hold(ctx: SkillContext, steps: int, gripper: float | None = None) -> Skill:
 def grasp(ctx: SkillContext, g: Grasp, body: str, approach: float = 0.08) -> Skill:
     """Open, come down over the grasp point, close; True if the fingers hold `body`."""
     scene = ctx.scene
+    ctx.orientation = None
     ctx.yaw = yaw_for_fingers(g.finger_dir)
     ctx.gripper = OPEN
     above = g.pos + np.array([0, 0, approach + ctx.rng.uniform(0, 0.03)])

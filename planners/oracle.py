@@ -1,0 +1,139 @@
+"""The privileged oracle planner: the trace the ground-truth labels would give, from the live state.
+
+From the live env's current state, the scripted expert runs forward in a separate physics-only copy
+of the same task (same init state, so the same fixture layout; state copied with get/set_sim_state)
+to the end of its current stage. The recorded states then go through exactly the labeller's code
+(`tracepolicy.data.labels`: replay, the manipulated body's path, projection into the upright
+agentview camera, `make_trace`, normalisation, the gripper fallback for parts that barely move),
+so the oracle is the upper bound for a policy trained on those labels.
+
+The live state comes from `context.env` (a `LiberoEnv`) or, for envs in other processes, from
+`context.sim_state` (a flattened state) with `context.suite/task_id/init_state_id`.
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+
+import numpy as np
+from tracepolicy.planners.base import PlanContext, Planner, Trace, check_image
+
+from tracepolicy.data import labels
+
+
+class OraclePlanner(Planner):
+    name = "oracle"
+
+    def __init__(self, max_steps: int = 300, seed: int = 0, render_profile: str = "fast"):
+        if max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        self.max_steps = int(max_steps)
+        self.seed = int(seed)
+        self.render_profile = render_profile
+        self._shadow = None  # LiberoEnv of the last task planned, reused across queries
+        self._shadow_key = None
+
+    def settings(self) -> dict:
+        return {
+            "max_steps": self.max_steps,
+            "seed": self.seed,
+            "labeller_version": labels.LABELLER_VERSION,
+        }
+
+    # -- the live state ----------------------------------------------------------------------
+    @staticmethod
+    def _live(context: PlanContext | None):
+        """(suite, task_id, init_state_id, flat state) of the env the query is about."""
+        if context is None:
+            raise ValueError("the oracle needs a PlanContext with the env (or its sim_state)")
+        env = context.env
+        state = getattr(context, "sim_state", None)
+        suite, task_id, init_id = context.suite, context.task_id, context.init_state_id
+        if env is not None:
+            state = env.get_sim_state()
+            suite, task_id = env.spec_task.suite, env.spec_task.task_id
+            init_id = env.init_state_id if env.init_state_id is not None else init_id
+        if state is None or suite is None or task_id is None or init_id is None:
+            raise ValueError(
+                "the oracle needs context.env (a LiberoEnv after reset), or context.sim_state "
+                "with suite, task_id and init_state_id"
+            )
+        return suite, int(task_id), int(init_id), np.asarray(state, dtype=np.float64)
+
+    def _shadow_env(self, suite: str, task_id: int, size: tuple[int, int]):
+        from tracepolicy.envs.libero import LiberoEnv
+
+        key = (suite, task_id, size)
+        if self._shadow_key != key:
+            self.close()
+            self._shadow = LiberoEnv(
+                suite,
+                task_id,
+                cameras=(labels.CAMERA,),
+                resolution=size,
+                render_profile=self.render_profile,
+                max_episode_steps=10**6,
+            )
+            self._shadow_key = key
+        return self._shadow
+
+    # -- planning ----------------------------------------------------------------------------
+    def rollout_stage(
+        self, suite: str, task_id: int, init_id: int, state: np.ndarray, size, step=0
+    ):
+        """Run the expert from ``state`` to the end of its current stage in the shadow env.
+        Returns (states (n, S), the stage as a ``labels.Stage`` over those states)."""
+        from tracepolicy.data.experts import ScriptedExpert
+
+        env = self._shadow_env(suite, task_id, size)
+        env.reset(options={"init_state_id": init_id})  # same init state -> same fixture layout
+        env.set_sim_state(state)
+        seed = zlib.crc32(f"{self.seed}/{suite}/{task_id}/{init_id}/{step}".encode())
+        expert = ScriptedExpert(env.robosuite_env, seed, env.spec_task.name, env.instruction)
+        # Stages already achieved in the live scene are skipped (a re-query after stage one).
+        pending = [s for s in expert.stages if not env.robosuite_env._eval_predicate(s.predicate)]
+        stage = (pending or expert.stages[-1:])[0]
+        states = [env.get_sim_state()]
+        if pending:
+            expert.stages = pending
+            stream = expert.actions()
+            for _ in range(self.max_steps):
+                action = next(stream)
+                if expert.current_stage != 0:  # the expert moved on: the stage is over
+                    break
+                _, _, terminated, _, info = env.step_physics(np.clip(action, -1.0, 1.0))
+                states.append(env.get_sim_state())
+                if terminated or info["is_success"]:
+                    break
+        states = np.asarray(states)
+        st = labels.Stage(stage.kind, stage.object, stage.target, 0, len(states))
+        return states, st
+
+    def plan(
+        self, image: np.ndarray, instruction: str, context: PlanContext | None = None
+    ) -> Trace:
+        start = time.perf_counter()
+        img = check_image(image)
+        suite, task_id, init_id, state = self._live(context)
+        size = tuple(int(v) for v in img.shape[:2])
+        states, stage = self.rollout_stage(
+            suite, task_id, init_id, state, size, step=context.step if context else 0
+        )
+        env = self._shadow
+        out = labels.label_demo(env.sim, env.camera_model(labels.CAMERA), states, [stage])
+        return Trace(
+            points=out.trace_once[0],
+            valid=True,
+            latency_s=time.perf_counter() - start,
+            meta={
+                "stage": stage.to_dict(),
+                "fallback": bool(out.fallback_once[0]),
+                "rollout_steps": len(states) - 1,
+            },
+        )
+
+    def close(self) -> None:
+        if self._shadow is not None:
+            self._shadow.close()
+        self._shadow, self._shadow_key = None, None

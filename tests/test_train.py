@@ -1,0 +1,139 @@
+"""train.py's hydra configs and the training loop: composition, errors, smoke run, exact resume, NaN guard."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import MissingConfigException
+from omegaconf import OmegaConf
+from safetensors.torch import load_file
+
+from tracepolicy.training.config import SUITE_EPISODE_LIMITS, check_config, register_configs
+from tracepolicy.training.fixtures import write_tiny_suite
+from tracepolicy.training.loop import NonFiniteLossError, train, train_step
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+register_configs()
+
+
+def _compose(*overrides):
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        return compose(config_name="train", overrides=list(overrides))
+
+
+@pytest.fixture(scope="module")
+def demo_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("demos")
+    write_tiny_suite(root, tasks=(0, 1), lengths=(20, 27), size=64)
+    return root
+
+
+def _smoke(root, *overrides):
+    return _compose(
+        "preset=smoke", f"data.root={root}", "data.generate=false", "suite.tasks=[0,1]", "progress=false", *overrides
+    )
+
+
+@pytest.mark.parametrize("suite", sorted(SUITE_EPISODE_LIMITS))
+def test_every_suite_composes(suite):
+    cfg = _compose(f"suite={suite}")
+    check_config(cfg)
+    assert cfg.suite.name == suite and cfg.suite.episode_limit == SUITE_EPISODE_LIMITS[suite]
+    assert cfg.suite.requery_every == (15 if suite == "libero_10" else None)
+
+
+@pytest.mark.parametrize("trace", ["none", "tokens", "raster", "overlay"])
+def test_every_trace_mode_composes_into_the_policy(trace):
+    cfg = _compose(f"trace={trace}")
+    check_config(cfg)
+    assert cfg.policy.trace_mode == trace
+    assert (cfg.trace.augmentation.noise_px > 0) == (trace != "none")
+
+
+@pytest.mark.parametrize(("preset", "dims", "size"), [("smoke", [16, 32], 32), ("cpu", [64, 128, 256], 64), ("paper", [256, 512, 1024], 128)])
+def test_presets_set_the_model_size(preset, dims, size):
+    cfg = _compose(f"preset={preset}")
+    check_config(cfg)
+    assert cfg.preset_name == preset and list(cfg.policy.down_dims) == dims and cfg.policy.image_size == size
+
+
+def test_planner_group_is_optional_and_sets_the_schedule():
+    assert _compose().planner is None  # no planner/oracle.yaml: the suite's schedule applies
+    planners = sorted(p.stem for p in (CONFIGS / "planner").glob("*.yaml"))
+    for name in planners:
+        assert _compose(f"planner={name}").planner is not None
+    from tracepolicy.training.config import requery_every
+
+    assert requery_every(_compose("suite=libero_10")) == 15
+    assert requery_every(_compose("suite=libero_10", "+planner.requery_every=5")) == 5
+
+
+def test_bad_config_values_fail_with_the_key():
+    with pytest.raises(MissingConfigException, match="suite"):
+        _compose("suite=libero_99")
+    with pytest.raises(ValueError, match="suite.name='libero_99'"):
+        check_config(_compose("suite.name=libero_99"))
+    with pytest.raises(Exception, match="batchsize"):
+        _compose("batchsize=3")
+    with pytest.raises(ValueError, match="missing_prob"):
+        check_config(_compose("trace.augmentation.missing_prob=2"))
+
+
+def test_smoke_run_writes_a_run_folder_and_evaluable_checkpoints(demo_root, tmp_path):
+    from tracepolicy.training.checkpoint import load_checkpoint
+
+    last = train(_smoke(demo_root), tmp_path / "run")
+    assert last.name == "000004" and (tmp_path / "run" / "config.yaml").is_file()
+    ckpt = load_checkpoint(tmp_path / "run")
+    env = ckpt.config["env"]
+    assert env["suite"] == "libero_goal" and env["tasks"] == [0, 1] and env["episode_limit"] == 300
+    assert env["trace_schedule"] == {"requery_every": None, "label": "trace_once"}
+    assert env["data_resolution"] == [64, 64] and env["resolution"] == 32 and env["render_profile"] == "fast"
+    assert len(ckpt.policy.cfg.instructions) == 2
+    assert OmegaConf.load(tmp_path / "run" / "config.yaml").policy.trace_mode == "tokens"
+    lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 4
+    with pytest.raises(FileExistsError, match="resume=true"):
+        train(_smoke(demo_root), tmp_path / "run")
+
+
+def test_resume_continues_bitwise(demo_root, tmp_path):
+    overrides = ("steps=6", "save_every=3")
+    train(_smoke(demo_root, *overrides), tmp_path / "straight")
+    train(_smoke(demo_root, *overrides, "stop_after=3"), tmp_path / "resumed")
+    assert (tmp_path / "resumed" / "checkpoints" / "last").readlink().name == "000003"
+    train(_smoke(demo_root, *overrides, "resume=true"), tmp_path / "resumed")
+    for rel in ("model.safetensors", "training_state/model.safetensors"):
+        a = load_file(tmp_path / "straight" / "checkpoints" / "000006" / rel)
+        b = load_file(tmp_path / "resumed" / "checkpoints" / "000006" / rel)
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]), (rel, k)
+    logs = [(tmp_path / d / "metrics.jsonl").read_text().splitlines() for d in ("straight", "resumed")]
+    straight, resumed = ([json.loads(x)["loss"] for x in lines] for lines in logs)
+    assert len(straight) == 6 and straight == resumed
+
+
+def test_non_finite_loss_stops_with_a_clear_message():
+    from tracepolicy.policy import PolicyConfig, TracePolicy
+    from tracepolicy.training.loop import LossModule
+
+    cfg = PolicyConfig.preset("smoke", language="none", trace_mode="none")
+    stats = {"action": {"min": [-1] * 7, "max": [1] * 7}, "state": {"min": [-1] * 8, "max": [1] * 8}}
+    policy = TracePolicy(cfg, stats)
+    with torch.no_grad():
+        next(policy.unet.parameters()).fill_(float("nan"))
+    batch = {
+        **{f"images.{c}": torch.zeros(2, 2, 32, 32, 3, dtype=torch.uint8) for c in cfg.cameras},
+        "state": torch.zeros(2, 2, 8),
+        "action": torch.zeros(2, 16, 7),
+        "action_is_pad": torch.zeros(2, 16, dtype=torch.bool),
+    }
+    opt = torch.optim.AdamW(policy.parameters())
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 1.0)
+    before = [p.clone() for p in policy.parameters()]
+    with pytest.raises(NonFiniteLossError, match="non-finite training loss at step 7"):
+        train_step(LossModule(policy), batch, opt, sched, 1.0, step=7)
+    assert all(torch.equal(a, b) or torch.isnan(a).any() for a, b in zip(before, policy.parameters(), strict=True))
