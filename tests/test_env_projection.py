@@ -56,7 +56,7 @@ def _show_init_state(env: LiberoEnv, task_id: int, k: int) -> None:
 def _check_state(env: LiberoEnv, renderers: dict, label: str) -> tuple[int, int, int, list[str]]:
     """(hits, hits if the image were raw/upside-down, occluded, failures) over the movable
     objects at each resolution, in the env's current state."""
-    model, data = env.sim.model._model, env.sim.data._data
+    model, data = env.sim.model._model, env.sync_kinematics()
     hits = flipped_hits = occluded = 0
     failures = []
     for (h, w), renderer in renderers.items():

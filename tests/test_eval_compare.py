@@ -17,14 +17,30 @@ def _write_run(folder, label, successes_by_task, suite="libero_goal", seed_offse
         for k, win in enumerate(wins):
             log.append(
                 EpisodeRecord(
-                    suite=suite, task_id=task_id, task_name=f"task_{task_id}", init_state_id=k,
-                    seed=1000 * task_id + k + seed_offset, success=bool(win), length=120 if win else 300,
-                    limit=300, start_state_sha1=f"{digest}{task_id}{k}",
+                    suite=suite,
+                    task_id=task_id,
+                    task_name=f"task_{task_id}",
+                    init_state_id=k,
+                    seed=1000 * task_id + k + seed_offset,
+                    success=bool(win),
+                    length=120 if win else 300,
+                    limit=300,
+                    start_state_sha1=f"{digest}{task_id}{k}",
                 )
             )
     run = {
-        "policy": {"trace_mode": "none"}, "planner": None, "checkpoint": None, "label": label, "extra": {},
-        "settings": {"limit": 300, "seed": 0, "num_envs": 1, "render_profile": "libero", "requery_every": None},
+        "policy": {"trace_mode": "none"},
+        "planner": None,
+        "checkpoint": None,
+        "label": label,
+        "extra": {},
+        "settings": {
+            "limit": 300,
+            "seed": 0,
+            "num_envs": 1,
+            "render_profile": "libero",
+            "requery_every": None,
+        },
     }
     write_reports(folder, run, log.records())
     return folder
@@ -64,7 +80,11 @@ def test_compare_flags_runs_on_different_episodes(tmp_path):
     other_seed = _write_run(tmp_path / "s", "seeded", {0: [1, 1, 1]}, seed_offset=7)
     other_state = _write_run(tmp_path / "st", "state", {0: [1, 1, 1]}, digest="xyz")
     fewer = _write_run(tmp_path / "f", "fewer", {0: [1, 1]})
-    for run, what in [(other_seed, "seed"), (other_state, "start state"), (fewer, "lacks 1 episodes")]:
+    for run, what in [
+        (other_seed, "seed"),
+        (other_state, "start state"),
+        (fewer, "lacks 1 episodes"),
+    ]:
         check = compare_runs([dp, run])["identical_episodes"]
         assert not check["identical"]
         assert any(what in p for p in check["problems"]), check["problems"]

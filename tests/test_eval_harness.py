@@ -5,11 +5,11 @@ import json
 
 import numpy as np
 import pytest
+from tracepolicy.planners import Planner, Trace
 
 from tracepolicy.eval.compare import compare_runs
 from tracepolicy.eval.harness import EvalSettings, episode_seed, evaluate
 from tracepolicy.eval.policies import ScriptedPolicy
-from tracepolicy.planners import Planner, Trace
 
 pytestmark = pytest.mark.sim
 
@@ -48,8 +48,14 @@ class BrokenPlanner(Planner):
 
 
 def _settings(**kw):
-    base = dict(suite=SUITE, tasks=[TASK], episodes_per_task=3, max_episode_steps=LIMIT, videos_per_task=0,
-                render_profile="fast")
+    base = dict(
+        suite=SUITE,
+        tasks=[TASK],
+        episodes_per_task=3,
+        max_episode_steps=LIMIT,
+        videos_per_task=0,
+        render_profile="fast",
+    )
     return EvalSettings(**{**base, **kw})
 
 
@@ -68,9 +74,13 @@ def dp_arm(tmp_path_factory):
 @pytest.fixture(scope="module")
 def trace_arm(tmp_path_factory):
     out = tmp_path_factory.mktemp("trace")
-    policy = ScriptedPolicy(_actions(), cameras=("agentview",), resolution=32, trace_mode="tokens", record=True)
+    policy = ScriptedPolicy(
+        _actions(), cameras=("agentview",), resolution=32, trace_mode="tokens", record=True
+    )
     planner = LinePlanner()
-    summary = evaluate(policy, planner, _settings(requery_every=6), out, label="DP+line", progress=False)
+    summary = evaluate(
+        policy, planner, _settings(requery_every=6), out, label="DP+line", progress=False
+    )
     return out, policy, planner, summary
 
 
@@ -92,12 +102,18 @@ def test_protocol_order_and_init_state_sequence(dp_arm):
             first = policy.seen[2 * k]
             assert info["step"] == 0
             np.testing.assert_allclose(first["state"][0, -1], obs["state"], atol=1e-6)
-            np.testing.assert_array_equal(first["images.agentview"][0, -1], obs["images"]["agentview"])
+            np.testing.assert_array_equal(
+                first["images.agentview"][0, -1], obs["images"]["agentview"]
+            )
             # history at t = 0 is the first frame repeated (n_obs = 2)
-            np.testing.assert_array_equal(first["images.agentview"][0, 0], first["images.agentview"][0, 1])
+            np.testing.assert_array_equal(
+                first["images.agentview"][0, 0], first["images.agentview"][0, 1]
+            )
         # The second chunk sees two consecutive frames after 8 scripted steps: the arm moved up.
         second = policy.seen[1]
-        assert second["state"][0, 1, 2] > second["state"][0, 0, 2] > policy.seen[0]["state"][0, 1, 2]
+        assert (
+            second["state"][0, 1, 2] > second["state"][0, 0, 2] > policy.seen[0]["state"][0, 1, 2]
+        )
     finally:
         env.close()
     assert summary["suites"][SUITE]["episodes"] == 3
@@ -124,14 +140,20 @@ def test_trace_schedule_queries_at_multiples_of_k(trace_arm):
     # Chunk 0 (t = 0) used the t = 0 trace; chunk 1 (t = 8) the one made at step 6.
     first, second = policy.seen[0], policy.seen[1]
     assert first["trace_valid"].all() and second["trace_valid"].all()
-    assert first["trace"][0, 0, 1] == pytest.approx(0.5) and second["trace"][0, 0, 1] == pytest.approx(0.56)
+    assert first["trace"][0, 0, 1] == pytest.approx(0.5) and second["trace"][
+        0, 0, 1
+    ] == pytest.approx(0.56)
     assert summary["tasks"][0]["planner_queries"] == 9
     assert json.loads((out / "run.json").read_text())["planner"]["name"] == "line"
 
 
 def test_planner_failures_are_counted_not_fatal(tmp_path):
-    policy = ScriptedPolicy(_actions(), cameras=("agentview",), resolution=32, trace_mode="tokens", record=True)
-    summary = evaluate(policy, BrokenPlanner(), _settings(episodes_per_task=1), tmp_path, progress=False)
+    policy = ScriptedPolicy(
+        _actions(), cameras=("agentview",), resolution=32, trace_mode="tokens", record=True
+    )
+    summary = evaluate(
+        policy, BrokenPlanner(), _settings(episodes_per_task=1), tmp_path, progress=False
+    )
     (ep,) = _episodes(tmp_path)
     assert ep["length"] == LIMIT and ep["planner_failures"] == 1
     assert ep["planner_failure_kinds"] == {"error": 1}
@@ -158,7 +180,9 @@ def resumed(tmp_path_factory):
     out = tmp_path_factory.mktemp("resume")
     kw = dict(cameras=("agentview",), resolution=32)
     with pytest.raises(KeyboardInterrupt):
-        evaluate(CrashingPolicy(crash_at=4, **kw), None, _settings(), out, label="DP", progress=False)
+        evaluate(
+            CrashingPolicy(crash_at=4, **kw), None, _settings(), out, label="DP", progress=False
+        )
     first = (out / "episodes.jsonl").read_text().splitlines()
     policy = ScriptedPolicy(_actions(), record=True, **kw)
     summary = evaluate(policy, None, _settings(), out, label="DP", progress=False)
@@ -170,7 +194,11 @@ def test_resume_after_interruption(resumed, dp_arm):
     assert len(first) == 1  # episode 0 finished; episode 1 died in its second chunk
     lines = (out / "episodes.jsonl").read_text().splitlines()
     assert lines[0] == first[0]  # kept as it was
-    assert [json.loads(ln)["init_state_id"] for ln in lines] == [0, 1, 2]  # nothing twice, nothing lost
+    assert [json.loads(ln)["init_state_id"] for ln in lines] == [
+        0,
+        1,
+        2,
+    ]  # nothing twice, nothing lost
     assert len(policy.seen) == 2 * 2  # only episodes 1 and 2 ran again
     assert summary["suites"][SUITE]["episodes"] == 3
     assert json.loads((out / "summary.json").read_text())["num_episodes"] == 3

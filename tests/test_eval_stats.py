@@ -34,8 +34,20 @@ def test_wilson_interval_edges_and_errors():
 def test_rate_summary_and_episode_aggregates():
     assert rate_summary(0, 0)["success_rate"] is None
     eps = [
-        {"success": True, "length": 100, "planner_queries": 2, "planner_latency_s": 1.0, "planner_failures": 1},
-        {"success": False, "length": 300, "planner_queries": 2, "planner_latency_s": 3.0, "sim_error": "diverged"},
+        {
+            "success": True,
+            "length": 100,
+            "planner_queries": 2,
+            "planner_latency_s": 1.0,
+            "planner_failures": 1,
+        },
+        {
+            "success": False,
+            "length": 300,
+            "planner_queries": 2,
+            "planner_latency_s": 3.0,
+            "sim_error": "diverged",
+        },
     ]
     s = summarize_episodes(eps)
     assert s["successes"] == 1 and s["episodes"] == 2 and s["success_rate"] == 0.5

@@ -1,5 +1,7 @@
 """The oracle planner against the real simulator: libero_goal task 8, put the bowl on the plate."""
 
+import json
+
 import numpy as np
 import pytest
 from tracepolicy.planners.base import PlanContext
@@ -61,3 +63,75 @@ def test_oracle_without_env_is_a_counted_error_not_a_crash(live):
     _, obs, planner, _ = live
     trace = planner.safe_plan(obs["images"]["agentview"], obs["instruction"], PlanContext())
     assert not trace.valid and trace.failure == "error" and "oracle needs" in trace.meta["error"]
+
+
+def _expert_demo(env, init_state_id, seed=3, max_steps=300):
+    """A real scripted-expert episode in the live env, in the official layout with our stages."""
+    from tracepolicy.data.experts import ScriptedExpert
+    from tracepolicy.data.hdf5 import DemoData
+
+    env.reset(options={"init_state_id": init_state_id})
+    expert = ScriptedExpert(env.robosuite_env, seed, env.spec_task.name, env.instruction)
+    stream = expert.actions()
+    states, actions, stage_of_step = [], [], []
+    for _ in range(max_steps):
+        action = np.clip(next(stream), -1, 1)
+        states.append(env.get_sim_state())
+        actions.append(action)
+        stage_of_step.append(expert.current_stage)
+        _, _, terminated, _, info = env.step_physics(action)
+        if terminated:
+            break
+    assert info["is_success"], "the expert failed this episode; pick another seed"
+    steps = np.asarray(stage_of_step)
+    stages = []
+    for i, stage in enumerate(expert.stages):
+        idx = np.flatnonzero(steps == i)
+        if len(idx):
+            stages.append(stage.record(int(idx[0]), int(idx[-1]) + 1))
+    T = len(states)
+    return DemoData(
+        actions=np.array(actions),
+        states=np.array(states),
+        obs={},
+        rewards=np.zeros(T),
+        dones=np.zeros(T),
+        attrs={"init_state_id": init_state_id, "tracepolicy_stages": stages},
+    )
+
+
+def test_labels_of_a_real_expert_demo_pass_the_checks_and_agree_with_the_oracle(live, tmp_path):
+    import h5py
+
+    from tracepolicy.data.hdf5 import write_demo_file
+    from tracepolicy.data.labels import label_file
+
+    env, _, _, trace = live
+    path = write_demo_file(
+        tmp_path / f"{env.spec_task.name}_demo.hdf5",
+        [_expert_demo(env, init_state_id=1)],
+        {
+            "tracepolicy_suite": SUITE,
+            "tracepolicy_task_id": TASK_ID,
+            "tracepolicy_resolution": [RES, RES],
+        },
+    )
+    sidecar, checks = label_file(path, check=True, progress=False, env=env)
+    failed = [c for c in checks if c.passed is False]
+    assert checks and not failed, failed
+    with h5py.File(sidecar, "r") as f:
+        label = f["demo_0"]["trace_once"][0]
+    # Same scene, same expert, other random waypoints: the same start, nearly the same trace.
+    np.testing.assert_allclose(label[0], trace.points[0], atol=1e-4)
+    assert np.abs(label - trace.points).max() * RES < 8.0
+
+    # The same demo as an upstream file (no stage metadata): stages come from motion and contact.
+    with h5py.File(path, "a") as f:
+        del f["data/demo_0"].attrs["tracepolicy_stages"]
+    up_sidecar, _ = label_file(path, tmp_path / "upstream.traces.hdf5", progress=False, env=env)
+    with h5py.File(up_sidecar, "r") as f:
+        stages = json.loads(f["demo_0"].attrs["stages"])
+        up_label = f["demo_0"]["trace_once"][0]
+    assert stages[0]["object"] == "akita_black_bowl_1_main" and stages[0]["target"] == "plate_1"
+    np.testing.assert_allclose(up_label[0], label[0], atol=1e-4)
+    assert np.abs(up_label[-1] - label[-1]).max() * RES < 2.0

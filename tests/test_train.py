@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -10,7 +11,9 @@ from hydra.errors import MissingConfigException
 from omegaconf import OmegaConf
 from safetensors.torch import load_file
 
+from tracepolicy.training.checkpoint import load_policy
 from tracepolicy.training.config import SUITE_EPISODE_LIMITS, check_config, register_configs
+from tracepolicy.training.dataset import DemoDataset
 from tracepolicy.training.fixtures import write_tiny_suite
 from tracepolicy.training.loop import NonFiniteLossError, train, train_step
 
@@ -59,15 +62,24 @@ def test_presets_set_the_model_size(preset, dims, size):
     assert cfg.preset_name == preset and list(cfg.policy.down_dims) == dims and cfg.policy.image_size == size
 
 
+def test_preset_files_mirror_the_policy_presets():
+    from tracepolicy.policy import PRESET_POLICY_DIMS
+
+    for name, dims in PRESET_POLICY_DIMS.items():
+        policy = OmegaConf.load(CONFIGS / "preset" / f"{name}.yaml").policy
+        assert {k: policy[k] for k in dims} == dims, name
+
+
 def test_planner_group_is_optional_and_sets_the_schedule():
-    assert _compose().planner is None  # no planner/oracle.yaml: the suite's schedule applies
+    has_oracle = (CONFIGS / "planner" / "oracle.yaml").is_file()
+    assert (_compose().planner is not None) == has_oracle  # `optional planner: oracle`
     planners = sorted(p.stem for p in (CONFIGS / "planner").glob("*.yaml"))
     for name in planners:
         assert _compose(f"planner={name}").planner is not None
     from tracepolicy.training.config import requery_every
 
     assert requery_every(_compose("suite=libero_10")) == 15
-    assert requery_every(_compose("suite=libero_10", "+planner.requery_every=5")) == 5
+    assert requery_every(_compose("suite=libero_10", "++planner.requery_every=5")) == 5
 
 
 def test_bad_config_values_fail_with_the_key():
@@ -137,3 +149,36 @@ def test_non_finite_loss_stops_with_a_clear_message():
     with pytest.raises(NonFiniteLossError, match="non-finite training loss at step 7"):
         train_step(LossModule(policy), batch, opt, sched, 1.0, step=7)
     assert all(torch.equal(a, b) or torch.isnan(a).any() for a, b in zip(before, policy.parameters(), strict=True))
+
+
+@pytest.mark.slow
+def test_one_demo_is_overfitted(tmp_path):
+    root = tmp_path / "demos"
+    files = write_tiny_suite(root, tasks=(0,), demos_per_task=1, lengths=(24,), size=32)
+    cfg = _smoke(
+        root,
+        "suite.tasks=[0]",
+        "steps=300",
+        "batch_size=16",
+        "save_every=300",
+        "optim.lr=3e-3",
+        "optim.warmup_steps=10",
+        "ema.enabled=false",
+        "policy.num_inference_steps=10",
+        "policy.crop_ratio=1.0",
+        "trace=none",
+    )
+    train(cfg, tmp_path / "run")
+    losses = [json.loads(x)["loss"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert np.mean(losses[-20:]) < 0.35 * np.mean(losses[:20])
+
+    policy = load_policy(tmp_path / "run")
+    data = DemoDataset(files, image_size=32, require_traces=False, progress=False)
+    idx = np.arange(0, 24, 4)
+    batch = data.get_batch(idx)
+    pred = policy.predict_action_chunk(batch, generator=torch.Generator().manual_seed(0))
+    start = policy.cfg.n_obs_steps - 1
+    target = batch["action"][:, start : start + policy.cfg.n_action_steps]
+    err = torch.mean((pred - target) ** 2).item()
+    baseline = torch.mean((target - target.mean((0, 1))) ** 2).item()  # predicting the mean action
+    assert err < 0.25 * baseline, (err, baseline)

@@ -6,7 +6,7 @@ policy:
   down_dims: [16, 32]
   n_groups: 4
   diffusion_step_embed_dim: 16
-  encoder_widths: [8, 8, 16, 16]
+  encoder_widths: [8, 16]
   encoder_blocks_per_stage: 1
   spatial_softmax_keypoints: 8
   encoder_feature_dim: 16

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 from robosuite.utils import camera_utils
 
@@ -69,10 +70,10 @@ class CameraModel:
 
 def camera_model(sim, camera: str, height: int, width: int) -> CameraModel:
     """The camera's model at the current simulator state, for images of (height, width)."""
-    try:
-        sim.model.camera_name2id(camera)
-    except Exception as err:
-        raise ValueError(f"unknown camera {camera!r} in this LIBERO scene") from err
+    model = sim.model._model
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
+        names = [model.camera(i).name for i in range(model.ncam)]
+        raise ValueError(f"unknown camera {camera!r}; this scene has {', '.join(names)}")
     K = camera_utils.get_camera_intrinsic_matrix(sim, camera, height, width)
     camera_to_world = camera_utils.get_camera_extrinsic_matrix(sim, camera)
     return CameraModel(camera, K, np.linalg.inv(camera_to_world), int(height), int(width))

@@ -202,6 +202,7 @@ class LiberoEnv(gym.Env):
             self._env.reset()
         finally:
             np.random.set_state(saved)
+        self._clear_gripper_memory()
         self._raw_obs = self._env.set_init_state(self.spec_task.init_states[k])
         self._init_state_id = k
         self._sim_error = None
@@ -210,6 +211,16 @@ class LiberoEnv(gym.Env):
         self._sim_error = self._check_divergence()
         self._t = 0
         return self._observation(render=True), self._info(success=False)
+
+    def _clear_gripper_memory(self) -> None:
+        """robosuite grippers integrate their command (`current_action`) across steps; a hard reset
+        rebuilds them at zero, our soft reset must do the same or an episode depends on the last."""
+        for robot in self.robosuite_env.robots:
+            grippers = (
+                robot.gripper.values() if isinstance(robot.gripper, dict) else [robot.gripper]
+            )
+            for gripper in grippers:
+                gripper.current_action = np.zeros(gripper.dof)
 
     def step(self, action):
         """Gymnasium step; the observation carries the rendered camera images."""
@@ -305,18 +316,29 @@ class LiberoEnv(gym.Env):
         p = self.proprio()
         return np.concatenate([p["ee_pos"], p["ee_ori"], p["gripper_states"]]).astype(np.float32)
 
+    def sync_kinematics(self) -> mujoco.MjData:
+        """mjData with body/camera poses computed from the current qpos. After mj_step they lag
+        one substep behind qpos; recomputing them makes images and camera models a function of
+        the saved state alone, so replaying `states` renders exactly what a live rollout saw.
+        These positional stages are recomputed by the next mj_step anyway: physics is unchanged."""
+        model, data = self.sim.model._model, self.sim.data._data
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_camlight(model, data)
+        return data
+
     def render_images(self) -> dict[str, np.ndarray]:
         """{camera: (H, W, 3) uint8 upright} of the current state."""
-        data = self.sim.data._data
+        data = self.sync_kinematics()
         return {cam: self._renderer.render(data, cam) for cam in self.cameras}
 
     def render_segmentation(self, camera: str) -> np.ndarray:
         """(H, W, 2) int32 upright segmentation (object id, mjtObj type) of `camera`."""
-        return self._renderer.segmentation(self.sim.data._data, camera)
+        return self._renderer.segmentation(self.sync_kinematics(), camera)
 
     def render_depth(self, camera: str) -> np.ndarray:
         """(H, W) float32 upright depth (metres along the optical axis) of `camera`."""
-        return self._renderer.depth(self.sim.data._data, camera)
+        return self._renderer.depth(self.sync_kinematics(), camera)
 
     def _observation(self, render: bool) -> dict:
         obs = {"state": self.state_vector(), "instruction": self.instruction}
@@ -326,7 +348,7 @@ class LiberoEnv(gym.Env):
 
     def render(self):
         if self.render_mode == "rgb_array":
-            return self._renderer.render(self.sim.data._data, self.cameras[0])
+            return self._renderer.render(self.sync_kinematics(), self.cameras[0])
         return None
 
     # -- state and geometry ------------------------------------------------------------------
@@ -346,6 +368,7 @@ class LiberoEnv(gym.Env):
     def camera_model(self, camera: str = "agentview", resolution=None) -> CameraModel:
         """The camera's intrinsics/extrinsics now, at `resolution` (default: the env's)."""
         h, w = (self.height, self.width) if resolution is None else _resolution(resolution)
+        self.sync_kinematics()
         return camera_model(self.sim, camera, h, w)
 
     def check_success(self) -> bool:

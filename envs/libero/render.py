@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import atexit
 import os
-import re
 import time
 import weakref
 from collections.abc import Callable
@@ -45,12 +44,13 @@ def get_profile(name: str) -> RenderProfile:
     return RENDER_PROFILES[name]
 
 
-_GL_ERROR = re.compile(r"\b(gl|egl|glx|osmesa|opengl|framebuffer|display|context)\b", re.IGNORECASE)
+_GL_ERROR_WORDS = ("egl", "glx", "glfw", "osmesa", "opengl", "framebuffer", "display", "gl context")
 
 
 def is_gl_error(err: BaseException) -> bool:
     """Errors that come from the GL/EGL stack (worth a retry), not from bad arguments."""
-    return bool(_GL_ERROR.search(f"{type(err).__name__}: {err}"))
+    text = f"{type(err).__module__}.{type(err).__name__}: {err}".lower()
+    return any(word in text for word in _GL_ERROR_WORDS)
 
 
 def retry_gl[T](create: Callable[[], T], what: str, attempts: int = 3, delay_s: float = 1.0) -> T:

@@ -179,7 +179,7 @@ class Track:
 
     bodies: list[int]  # movable body ids
     names: list[str]
-    com: np.ndarray  # (T, B, 3) subtree centre of mass of each movable body
+    point: np.ndarray  # (T, B, 3) the tracked point of each movable body (see replay_track)
     grip: np.ndarray  # (T, 3) gripper site (between the fingertips)
     contact: np.ndarray  # (T, B) bool: a gripper geom touches the body (or a body below it)
 
@@ -192,8 +192,13 @@ class Track:
             ) from None
 
 
-def replay_track(sim, states: np.ndarray) -> Track:
-    """Set each row of ``states`` and run forward kinematics; record bodies, gripper and contacts."""
+def replay_track(sim, states: np.ndarray, camera_pos=None) -> Track:
+    """Set each row of ``states`` and run forward kinematics; record bodies, gripper and contacts.
+
+    The tracked point of a free object is its centre of mass (inside the object, so on its image).
+    An articulated part's mass sits at its joint (a drawer's origin is at the cabinet's base), so
+    it is tracked by one of its own geoms instead: the one nearest ``camera_pos`` in the first
+    state (a drawer's front panel), or its first geom without a camera."""
     import mujoco
 
     model, data = sim.model._model, sim.data._data
@@ -219,20 +224,34 @@ def replay_track(sim, states: np.ndarray) -> Track:
     if site < 0:
         raise LabelError(f"this scene has no site {GRIP_SITE!r}")
     T = len(states)
-    com = np.empty((T, len(bodies), 3))
+    point = np.empty((T, len(bodies), 3))
+    free = [int(model.jnt_type[model.body_jntadr[b]]) == 0 for b in bodies]
+    part_geom = {}  # movable index -> geom id tracking an articulated part
     grip = np.empty((T, 3))
     contact = np.zeros((T, len(bodies)), bool)
     for t in range(T):
         sim.set_state_from_flattened(states[t])
         sim.forward()
-        com[t] = data.subtree_com[bodies]
+        point[t] = data.subtree_com[bodies]
+        if t == 0:
+            for i, b in enumerate(bodies):
+                geoms = np.flatnonzero(model.geom_bodyid == b)
+                if free[i] or not len(geoms):
+                    continue
+                if camera_pos is None:
+                    part_geom[i] = int(geoms[0])
+                else:
+                    dist = np.linalg.norm(data.geom_xpos[geoms] - camera_pos, axis=1)
+                    part_geom[i] = int(geoms[np.argmin(dist)])
+        for i, g in part_geom.items():
+            point[t, i] = data.geom_xpos[g]
         grip[t] = data.site_xpos[site]
         if data.ncon:
             g = data.contact.geom[: data.ncon]
             for a, b in ((0, 1), (1, 0)):
                 hit = gripper_geom[g[:, a]] & (geom_owner[g[:, b]] >= 0)
                 contact[t, geom_owner[g[hit, b]]] = True
-    return Track(bodies, [_body_name(model, b) for b in bodies], com, grip, contact)
+    return Track(bodies, [_body_name(model, b) for b in bodies], point, grip, contact)
 
 
 # ---------------------------------------------------------------- upstream stage detection
@@ -249,7 +268,7 @@ def _runs(mask: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), ends.tolist(), strict=True))
 
 
-def detect_stages(track: Track, model=None) -> list[Stage]:
+def detect_stages(track: Track) -> list[Stage]:
     """Stages of a demo without expert metadata, from object motion and gripper contact.
 
     A motion event is a run of steps in which a movable body moves (> 1 mm/step) and travels at
@@ -260,7 +279,7 @@ def detect_stages(track: Track, model=None) -> list[Stage]:
     """
     T, B = track.contact.shape
     speed = np.zeros((T, B))
-    speed[1:] = np.linalg.norm(np.diff(track.com, axis=0), axis=2)
+    speed[1:] = np.linalg.norm(np.diff(track.point, axis=0), axis=2)
     events = []  # (start, end, body index, travel, touched)
     for b in range(B):
         contact_runs = [
@@ -337,12 +356,12 @@ def label_track(
     T = len(track.grip)
     size = (camera.height, camera.width)
     # Project everything once: (T, B, 3) -> (T, B, 2) pixels, and the gripper (T, 2).
-    com_xy = camera.project(track.com.reshape(-1, 3)).xy.reshape(T, -1, 2)
+    point_xy = camera.project(track.point.reshape(-1, 3)).xy.reshape(T, -1, 2)
     grip_xy = camera.project(track.grip).xy
     stage_ids = stage_of_steps(stages, T)
     cols = [track.index(b) for b in stage_bodies]
     travel = [
-        np.linalg.norm(np.diff(track.com[st.start : st.end, c], axis=0), axis=1).sum()
+        np.linalg.norm(np.diff(track.point[st.start : st.end, c], axis=0), axis=1).sum()
         for st, c in zip(stages, cols, strict=True)
     ]
     barely = [tr < MIN_OBJECT_TRAVEL_M for tr in travel]
@@ -361,7 +380,7 @@ def label_track(
                 end = q + int(touch[-1]) if len(touch) else stop - 1
                 path = grip_xy[q : end + 1]
             else:
-                path = com_xy[q:stop, c]
+                path = point_xy[q:stop, c]
             paths[q] = (path, barely[s])
             cache[q] = (normalize(make_trace(path, N_POINTS), size), barely[s])
         return cache[q]
@@ -399,10 +418,10 @@ def label_demo(
 ) -> DemoLabels:
     """Replay ``states`` in ``sim`` and label every step. Without ``stages`` (upstream demos) they
     are detected; ``goal_targets`` (object body -> goal target name) then fills in their targets."""
-    track = replay_track(sim, states)
+    track = replay_track(sim, states, camera_pos=camera.camera_to_world[:3, 3])
     model = sim.model._model
     if stages is None:
-        stages = detect_stages(track, model)
+        stages = detect_stages(track)
         for st in stages:
             st.target = (goal_targets or {}).get(st.object)
     bodies = [resolve_body(model, st.object) for st in stages]
@@ -475,8 +494,8 @@ def check_arc_length(path_px: np.ndarray, trace_norm: np.ndarray, size, rtol: fl
     curve = smooth_path(path_px)
     total = cumulative_arc_length(curve)[-1]
     trace_px = denormalize(trace_norm, size)
-    if total < 1e-6:
-        ok = bool(np.allclose(trace_px, curve[0], atol=1e-3))
+    if total < 0.5:  # sub-pixel jitter: nothing to order, the trace must sit on the point
+        ok = bool(np.allclose(trace_px, curve[0], atol=0.5))
         return ok, "static path: all points on the start" if ok else "static path, moving trace"
     ordered = is_arc_length_ordered(trace_px, curve)
     gaps = arc_length_gaps_along(trace_px, curve)

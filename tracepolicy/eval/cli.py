@@ -25,7 +25,10 @@ def settings_from_config(cfg: dict[str, Any], ckpt_env: dict[str, Any]):
         profile = ckpt_env.get("render_profile") or "libero"
     suite = cfg["suite"]
     if ckpt_env.get("suite") and ckpt_env["suite"] != suite:
-        print(f"note: the checkpoint was trained on {ckpt_env['suite']}, evaluating on {suite}", file=sys.stderr)
+        print(
+            f"note: the checkpoint was trained on {ckpt_env['suite']}, evaluating on {suite}",
+            file=sys.stderr,
+        )
     return EvalSettings(
         suite=suite,
         tasks=cfg.get("tasks"),
@@ -76,29 +79,54 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
         policy.render_resolution = res  # read by policy_meta: render the frames it was trained on
     meta = policy_meta(policy)
     pname = planner_name(cfg.get("planner"))
-    planner = deps.build_planner(cfg.get("planner"), cache=cfg.get("planner_cache", True)) if meta.uses_trace else None
+    planner = (
+        deps.build_planner(cfg.get("planner"), cache=cfg.get("planner_cache", True))
+        if meta.uses_trace
+        else None
+    )
     if meta.uses_trace and planner is None:
-        raise ValueError(f"{checkpoint}: a trace policy (trace_mode={meta.trace_mode!r}) needs planner=<name>")
+        raise ValueError(
+            f"{checkpoint}: a trace policy (trace_mode={meta.trace_mode!r}) needs planner=<name>"
+        )
     label = cfg.get("label") or ("DP" if not meta.uses_trace else f"DP+{pname}")
     out_dir = cfg.get("out_dir") or str(
-        Path("outputs") / "eval" / Path(checkpoint).resolve().name / (pname if meta.uses_trace else "none") / settings.suite
+        Path("outputs")
+        / "eval"
+        / Path(checkpoint).resolve().name
+        / (pname if meta.uses_trace else "none")
+        / settings.suite
     )
     try:
         if cfg.get("mode", "eval") == "sweep":
             from .robustness import run_sweep
 
             if planner is None:
-                raise ValueError("mode=sweep needs a trace policy and planner=<name> (normally oracle)")
+                raise ValueError(
+                    "mode=sweep needs a trace policy and planner=<name> (normally oracle)"
+                )
             sw = cfg.get("sweep") or {}
             result = run_sweep(
-                policy, planner, settings, out_dir, noise_px=sw.get("noise_px", (0, 2, 4, 8, 16)),
-                dropout=sw.get("point_dropout", (0.25, 0.5, 0.75)), seed=int(sw.get("seed", 0)),
-                checkpoint=checkpoint, progress=cfg.get("progress", True),
+                policy,
+                planner,
+                settings,
+                out_dir,
+                noise_px=sw.get("noise_px", (0, 2, 4, 8, 16)),
+                dropout=sw.get("point_dropout", (0.25, 0.5, 0.75)),
+                seed=int(sw.get("seed", 0)),
+                checkpoint=checkpoint,
+                progress=cfg.get("progress", True),
             )
             print(Path(out_dir, "sweep.md").read_text())
             return result
-        summary = evaluate(policy, planner, settings, out_dir, checkpoint=checkpoint, label=label,
-                           progress=cfg.get("progress", True))
+        summary = evaluate(
+            policy,
+            planner,
+            settings,
+            out_dir,
+            checkpoint=checkpoint,
+            label=label,
+            progress=cfg.get("progress", True),
+        )
         print(Path(out_dir, "results.md").read_text())
         print(f"results: {out_dir}/summary.json")
         return summary
@@ -111,11 +139,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tracepolicy.eval")
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("compare", help="put evaluation runs side by side (table, JSON, bar chart)")
-    c.add_argument("runs", nargs="+", help="run folders (or their summary.json); the first is the baseline")
+    c.add_argument(
+        "runs", nargs="+", help="run folders (or their summary.json); the first is the baseline"
+    )
     c.add_argument("--labels", nargs="+", help="one name per run (default: each run's label)")
-    c.add_argument("--out", default=None, help="output folder (default: beside the first run, compare/)")
-    c.add_argument("--allow-mismatch", action="store_true", help="exit 0 even if the arms ran different episodes")
-    r = sub.add_parser("report", help="rebuild summary.json/results.md of a run from its episodes.jsonl")
+    c.add_argument(
+        "--out", default=None, help="output folder (default: beside the first run, compare/)"
+    )
+    c.add_argument(
+        "--allow-mismatch",
+        action="store_true",
+        help="exit 0 even if the arms ran different episodes",
+    )
+    r = sub.add_parser(
+        "report", help="rebuild summary.json/results.md of a run from its episodes.jsonl"
+    )
     r.add_argument("run")
     args = parser.parse_args(argv)
 
@@ -135,7 +173,9 @@ def main(argv: list[str] | None = None) -> int:
         from .report import write_reports
 
         folder = Path(args.run)
-        summary = write_reports(folder, read_json(folder / "run.json"), EpisodeLog(folder / "episodes.jsonl").records())
+        summary = write_reports(
+            folder, read_json(folder / "run.json"), EpisodeLog(folder / "episodes.jsonl").records()
+        )
         print(json.dumps(summary["suites"], indent=2))
         return 0
     return 2

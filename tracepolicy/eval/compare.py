@@ -22,7 +22,13 @@ SUITE_COLUMNS = [
     ("libero_10", "Long"),
 ]
 PAPER_ROWS = {  # Embodied-R1 appendix, 50 demos per task (success %)
-    "DP (paper)": {"libero_goal": 64.3, "libero_spatial": 76.1, "libero_object": 71.4, "libero_10": 45.9, "avg": 64.4},
+    "DP (paper)": {
+        "libero_goal": 64.3,
+        "libero_spatial": 76.1,
+        "libero_object": 71.4,
+        "libero_10": 45.9,
+        "avg": 64.4,
+    },
     "DP + Embodied-R1 trace (paper)": {
         "libero_goal": 80.7,
         "libero_spatial": 89.6,
@@ -45,11 +51,15 @@ def load_run(path: str | os.PathLike) -> dict[str, Any]:
     episodes = []
     log = folder / "episodes.jsonl"
     if log.exists():
-        episodes = [json.loads(ln) for ln in log.read_text().splitlines() if ln.strip().startswith("{")]
+        episodes = [
+            json.loads(ln) for ln in log.read_text().splitlines() if ln.strip().startswith("{")
+        ]
     else:  # a summary alone still carries init states and seeds per task
         for t in summary["tasks"]:
             for k, seed in zip(t["init_state_ids"], t["seeds"], strict=True):
-                episodes.append({"suite": t["suite"], "task_id": t["task_id"], "init_state_id": k, "seed": seed})
+                episodes.append(
+                    {"suite": t["suite"], "task_id": t["task_id"], "init_state_id": k, "seed": seed}
+                )
     return {"summary": summary, "episodes": episodes, "path": str(folder)}
 
 
@@ -58,7 +68,10 @@ def check_identical_episodes(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
     def table(run):
         return {
-            (e["suite"], e["task_id"], e["init_state_id"]): (e.get("seed"), e.get("start_state_sha1"))
+            (e["suite"], e["task_id"], e["init_state_id"]): (
+                e.get("seed"),
+                e.get("start_state_sha1"),
+            )
             for e in run["episodes"]
         }
 
@@ -68,17 +81,26 @@ def check_identical_episodes(runs: list[dict[str, Any]]) -> dict[str, Any]:
         other = table(run)
         only_ref, only_other = sorted(set(ref) - set(other)), sorted(set(other) - set(ref))
         if only_ref:
-            problems.append(f"{run['path']} lacks {len(only_ref)} episodes of {runs[0]['path']}, e.g. {only_ref[0]}")
+            problems.append(
+                f"{run['path']} lacks {len(only_ref)} episodes of {runs[0]['path']}, e.g. {only_ref[0]}"
+            )
         if only_other:
-            problems.append(f"{run['path']} has {len(only_other)} episodes {runs[0]['path']} lacks, e.g. {only_other[0]}")
+            problems.append(
+                f"{run['path']} has {len(only_other)} episodes {runs[0]['path']} lacks, e.g. {only_other[0]}"
+            )
         for key in sorted(set(ref) & set(other)):
             (s1, d1), (s2, d2) = ref[key], other[key]
             if s1 != s2:
                 problems.append(f"{key}: seed {s1} in {runs[0]['path']} but {s2} in {run['path']}")
             elif d1 and d2 and d1 != d2:
-                problems.append(f"{key}: start state {d1} in {runs[0]['path']} but {d2} in {run['path']}")
+                problems.append(
+                    f"{key}: start state {d1} in {runs[0]['path']} but {d2} in {run['path']}"
+                )
     settings = [
-        {k: r["summary"]["run"]["settings"].get(k) for k in ("limit", "seed", "num_envs", "render_profile")}
+        {
+            k: r["summary"]["run"]["settings"].get(k)
+            for k in ("limit", "seed", "num_envs", "render_profile")
+        }
         for r in runs
     ]
     if any(s != settings[0] for s in settings[1:]):
@@ -108,7 +130,9 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
         raise ValueError(f"need one distinct label per run, got {labels} for {len(runs)} runs")
     check = check_identical_episodes(runs)
     task_keys = sorted({(t["suite"], t["task_id"]) for r in runs for t in r["summary"]["tasks"]})
-    names = {(t["suite"], t["task_id"]): t["task_name"] for r in runs for t in r["summary"]["tasks"]}
+    names = {
+        (t["suite"], t["task_id"]): t["task_name"] for r in runs for t in r["summary"]["tasks"]
+    }
     tasks = []
     for key in task_keys:
         row = {"suite": key[0], "task_id": key[1], "task_name": names[key], "arms": {}}
@@ -120,7 +144,10 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
     for suite in sorted({k[0] for k in task_keys}):
         suites[suite] = {
             label: (
-                rate_summary(r["summary"]["suites"][suite]["successes"], r["summary"]["suites"][suite]["episodes"])
+                rate_summary(
+                    r["summary"]["suites"][suite]["successes"],
+                    r["summary"]["suites"][suite]["episodes"],
+                )
                 if suite in r["summary"]["suites"]
                 else None
             )
@@ -174,11 +201,21 @@ def markdown(result: dict[str, Any]) -> str:
         cells = []
         for s, _ in present:
             r = result["suites"][s][label]
-            cells.append("-" if not r or r["success_rate"] is None else f"{100 * r['success_rate']:.1f}")
+            cells.append(
+                "-" if not r or r["success_rate"] is None else f"{100 * r['success_rate']:.1f}"
+            )
         avg = result["average_over_suites"][label]
-        lines.append(f"| {label} | " + " | ".join(cells) + f" | {'-' if avg is None else f'{100 * avg:.1f}'} |")
+        lines.append(
+            f"| {label} | "
+            + " | ".join(cells)
+            + f" | {'-' if avg is None else f'{100 * avg:.1f}'} |"
+        )
     for name, row in PAPER_ROWS.items():
-        lines.append(f"| {name} | " + " | ".join(f"{row[s]:.1f}" if s in row else "-" for s, _ in present) + f" | {row['avg']:.1f} |")
+        lines.append(
+            f"| {name} | "
+            + " | ".join(f"{row[s]:.1f}" if s in row else "-" for s, _ in present)
+            + f" | {row['avg']:.1f} |"
+        )
     lines += ["", "## Per task (success % [Wilson 95% CI])", ""]
     lines += [
         "| suite | task | " + " | ".join(labels) + f" | Δ ({labels[-1]} − {labels[0]}) |",
@@ -191,7 +228,11 @@ def markdown(result: dict[str, Any]) -> str:
             + f" | {_delta(t['arms'], labels)} |"
         )
     for s, arms in result["suites"].items():
-        lines.append(f"| **{s}** | all | " + " | ".join(_cell(arms[lb]) for lb in labels) + f" | {_delta(arms, labels)} |")
+        lines.append(
+            f"| **{s}** | all | "
+            + " | ".join(_cell(arms[lb]) for lb in labels)
+            + f" | {_delta(arms, labels)} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -204,7 +245,9 @@ def bar_chart(result: dict[str, Any], path: str | os.PathLike) -> None:
     import numpy as np
 
     labels = result["labels"]
-    groups = [(f"{t['suite'].replace('libero_', '')}/{t['task_id']}", t["arms"]) for t in result["tasks"]]
+    groups = [
+        (f"{t['suite'].replace('libero_', '')}/{t['task_id']}", t["arms"]) for t in result["tasks"]
+    ]
     groups += [(f"{s.replace('libero_', '')}\n(all)", arms) for s, arms in result["suites"].items()]
     x = np.arange(len(groups))
     width = 0.8 / len(labels)
@@ -217,7 +260,14 @@ def bar_chart(result: dict[str, Any], path: str | os.PathLike) -> None:
             rates.append(100 * p)
             lo.append(100 * (p - r["ci95"][0]) if r else 0)
             hi.append(100 * (r["ci95"][1] - p) if r else 0)
-        ax.bar(x + (j - (len(labels) - 1) / 2) * width, rates, width, yerr=[lo, hi], capsize=2, label=label)
+        ax.bar(
+            x + (j - (len(labels) - 1) / 2) * width,
+            rates,
+            width,
+            yerr=[lo, hi],
+            capsize=2,
+            label=label,
+        )
     ax.set_xticks(x, [g[0] for g in groups], rotation=45, ha="right", fontsize=8)
     ax.set_ylabel("success % (Wilson 95% CI)")
     ax.set_ylim(0, 105)

@@ -61,18 +61,9 @@ def make_vector_env(suite: str, task_id: int, num_envs: int, **env_kwargs):
 
 def load_policy(path: str, device: str = "cpu"):
     """A self-describing checkpoint -> a ready policy in eval mode."""
-    from tracepolicy import training
+    from tracepolicy.training.checkpoint import load_policy as _load
 
-    loader = getattr(training, "load_policy", None)
-    if loader is None:
-        raise ImportError("tracepolicy.training.load_policy is not available yet")
-    try:
-        policy = loader(path, device=device)
-    except TypeError:  # a loader without a device argument
-        policy = loader(path)
-    if hasattr(policy, "eval"):
-        policy.eval()
-    return policy
+    return _load(path, device=device).eval()
 
 
 def build_planner(cfg, cache: bool | str = True, **overrides: Any):
@@ -108,10 +99,15 @@ def planner_needs_env(planner) -> bool:
     return False
 
 
-def plan_context(env, suite: str, task_id: int, init_state_id: int, step: int):
+def plan_context(env, suite: str, task_id: int, init_state_id: int, step: int, sim_state=None):
+    """A PlanContext; `sim_state` (the flattened live state) is what the oracle reads for envs
+    that live in worker processes."""
     from tracepolicy.planners import PlanContext
 
-    return PlanContext(env=env, suite=suite, task_id=task_id, init_state_id=init_state_id, step=step)
+    ctx = PlanContext(env=env, suite=suite, task_id=task_id, init_state_id=init_state_id, step=step)
+    if sim_state is not None:
+        ctx.sim_state = sim_state  # a field of PlanContext once the planner layer declares it
+    return ctx
 
 
 def plan_request(image: np.ndarray, instruction: str, context):

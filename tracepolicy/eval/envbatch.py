@@ -40,7 +40,13 @@ def chunk_outcome(ret: Any, n_actions: int) -> ChunkOutcome:
     if isinstance(ret, ChunkOutcome):
         return ret
     if hasattr(ret, "rendered") and hasattr(ret, "n_steps"):  # envs.libero.env.ChunkResult
-        return ChunkOutcome(list(ret.rendered), int(ret.n_steps), bool(ret.terminated), bool(ret.truncated), dict(ret.info))
+        return ChunkOutcome(
+            list(ret.rendered),
+            int(ret.n_steps),
+            bool(ret.terminated),
+            bool(ret.truncated),
+            dict(ret.info),
+        )
     if isinstance(ret, dict):  # a dict-style result
         frames = list(ret.get("frames") or ret.get("observations") or [])
         return ChunkOutcome(
@@ -91,7 +97,7 @@ class SerialEnvs:
         return np.asarray(self.envs[i].get_sim_state())
 
     def planner_env(self, i: int):
-        """The env a privileged planner may read (the real one: the harness restores its state)."""
+        """The env a privileged planner may read (it must not change its state)."""
         return self.envs[i]
 
     def close(self) -> None:
@@ -102,15 +108,13 @@ class SerialEnvs:
 class VectorEnvs:
     """The env layer's AsyncVectorEnv, addressed one worker at a time."""
 
-    def __init__(self, vec, suite: str, task_id: int, env_kwargs: dict):
+    def __init__(self, vec):
         self.vec = vec
         self.num_envs = vec.num_envs
-        self._shadow = None  # a main-process env mirrored from a worker, for privileged planners
-        self._shadow_args = (suite, task_id, env_kwargs)
 
     @classmethod
     def build(cls, suite: str, task_id: int, num_envs: int, **env_kwargs) -> VectorEnvs:
-        return cls(deps.make_vector_env(suite, task_id, num_envs, **env_kwargs), suite, task_id, env_kwargs)
+        return cls(deps.make_vector_env(suite, task_id, num_envs, **env_kwargs))
 
     def _send(self, items: Sequence[tuple[int, str, Any]]) -> list[Any]:
         """Send (worker, command, data) messages, then collect the answers in the same order."""
@@ -126,14 +130,21 @@ class VectorEnvs:
             self.vec._raise_if_errors(successes)  # re-raises the worker's exception here
         return answers
 
-    def _call(self, idx: Sequence[int], name: str, args_per_env: Sequence[tuple], kwargs_per_env=None):
+    def _call(
+        self, idx: Sequence[int], name: str, args_per_env: Sequence[tuple], kwargs_per_env=None
+    ):
         kwargs_per_env = kwargs_per_env or [{}] * len(idx)
         return self._send(
-            [(i, "_call", (name, a, k)) for i, a, k in zip(idx, args_per_env, kwargs_per_env, strict=True)]
+            [
+                (i, "_call", (name, a, k))
+                for i, a, k in zip(idx, args_per_env, kwargs_per_env, strict=True)
+            ]
         )
 
     def reset(self, i: int, init_state_id: int, seed: int) -> tuple[dict, dict]:
-        (obs, info), = self._send([(i, "reset", {"seed": seed, "options": {"init_state_id": init_state_id}})])
+        ((obs, info),) = self._send(
+            [(i, "reset", {"seed": seed, "options": {"init_state_id": init_state_id}})]
+        )
         if obs is None:  # the vector env uses shared memory: read the observation from there
             from gymnasium.vector.utils import read_from_shared_memory
 
@@ -147,7 +158,10 @@ class VectorEnvs:
         self, idx: Sequence[int], actions: Sequence[np.ndarray], n_render: Sequence[int]
     ) -> list[ChunkOutcome]:
         rets = self._call(
-            idx, "execute_chunk", [(np.asarray(a),) for a in actions], [{"n_render": r} for r in n_render]
+            idx,
+            "execute_chunk",
+            [(np.asarray(a),) for a in actions],
+            [{"n_render": r} for r in n_render],
         )
         return [chunk_outcome(r, len(a)) for r, a in zip(rets, actions, strict=True)]
 
@@ -156,17 +170,11 @@ class VectorEnvs:
         return np.asarray(state)
 
     def planner_env(self, i: int):
-        if self._shadow is None:
-            suite, task_id, env_kwargs = self._shadow_args
-            self._shadow = deps.make_env(suite, task_id, **{**env_kwargs, "cameras": ("agentview",)})
-            self._shadow.reset(options={"init_state_id": 0})
-        self._shadow.set_sim_state(self.sim_state(i))
-        return self._shadow
+        """Worker envs cannot be handed over: privileged planners read `sim_state` instead."""
+        return None
 
     def close(self) -> None:
         self.vec.close()
-        if self._shadow is not None:
-            self._shadow.close()
 
 
 def _index_obs(batched: Any, i: int) -> Any:

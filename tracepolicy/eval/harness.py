@@ -146,7 +146,9 @@ def evaluate(
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = policy_meta(policy)
     if meta.uses_trace and planner is None:
-        raise ValueError(f"the policy reads traces (trace_mode={meta.trace_mode!r}) but no planner was given")
+        raise ValueError(
+            f"the policy reads traces (trace_mode={meta.trace_mode!r}) but no planner was given"
+        )
     if not meta.uses_trace:
         planner = None  # a trace-free arm never queries: its cost and counters stay clean
     run = RunInfo(
@@ -158,11 +160,20 @@ def evaluate(
     ).to_dict()
     _check_resume(out_dir, run)
     log = EpisodeLog(out_dir / "episodes.jsonl")
-    tasks = settings.tasks if settings.tasks is not None else list(range(deps.num_tasks(settings.suite)))
+    tasks = (
+        settings.tasks
+        if settings.tasks is not None
+        else list(range(deps.num_tasks(settings.suite)))
+    )
     ids = settings.init_state_ids()
     todo = sum(1 for t in tasks for k in ids if not log.done(settings.suite, t, k))
-    bar = tqdm(total=len(tasks) * len(ids), initial=len(tasks) * len(ids) - todo, desc=f"eval {settings.suite}",
-               unit="ep", disable=not progress)
+    bar = tqdm(
+        total=len(tasks) * len(ids),
+        initial=len(tasks) * len(ids) - todo,
+        desc=f"eval {settings.suite}",
+        unit="ep",
+        disable=not progress,
+    )
     try:
         for task_id in tasks:
             pending = [k for k in ids if not log.done(settings.suite, task_id, k)]
@@ -234,9 +245,13 @@ class TaskRunner:
         trackers = [self._tracker() for _ in idx]
         last_frame = [obs for obs in first_obs]
         active = [True] * b
-        outcome: list[dict[str, Any]] = [{"success": False, "length": s.limit, "sim_error": None} for _ in idx]
+        outcome: list[dict[str, Any]] = [
+            {"success": False, "length": s.limit, "sim_error": None} for _ in idx
+        ]
         t = 0
-        self._query(envs, trackers, last_frame, [i for i in idx if active[i]], init_ids, t, instruction)
+        self._query(
+            envs, trackers, last_frame, [i for i in idx if active[i]], init_ids, t, instruction
+        )
         for i in idx:
             if videos[i]:
                 videos[i].add(first_obs[i], trackers[i].current())
@@ -249,10 +264,10 @@ class TaskRunner:
                 run_idx = [i for i in idx if active[i]]
                 if not run_idx:
                     break
-                renders = [
-                    (z - a) if videos[i] else self._n_render(t, n, a, z) for i in run_idx
-                ]
-                results = envs.execute_chunks(run_idx, [chunk[i, a - t : z - t] for i in run_idx], renders)
+                renders = [(z - a) if videos[i] else self._n_render(t, n, a, z) for i in run_idx]
+                results = envs.execute_chunks(
+                    run_idx, [chunk[i, a - t : z - t] for i in run_idx], renders
+                )
                 for i, res in zip(run_idx, results, strict=True):
                     for frame in res.frames:
                         histories[i].push(frame)
@@ -307,7 +322,9 @@ class TaskRunner:
     def _tracker(self):
         from tracepolicy.planners.schedule import EpisodeTraceTracker, TraceSchedule
 
-        tracker = EpisodeTraceTracker(TraceSchedule(self.s.requery_every), self.s.on_planner_failure)
+        tracker = EpisodeTraceTracker(
+            TraceSchedule(self.s.requery_every), self.s.on_planner_failure
+        )
         tracker.trace_errors = []
         return tracker
 
@@ -343,22 +360,18 @@ class TaskRunner:
     def _query(self, envs, trackers, frames, idx, init_ids, step, instruction) -> None:
         if self.planner is None or not idx:
             return
-        requests, saved = [], {}
+        requests = []
         for i in idx:
-            env = None
-            if self.needs_env:
-                env = envs.planner_env(i)
-                saved[i] = (env, np.asarray(env.get_sim_state()).copy())
-            ctx = deps.plan_context(env, self.s.suite, self.task_id, init_ids[i], step)
-            requests.append(deps.plan_request(frames[i]["images"][PLANNER_CAMERA], instruction, ctx))
-        if self.needs_env:  # privileged planners see one env at a time (and may move it)
-            answers = []
-            for i, req in zip(idx, requests, strict=True):
-                answers.append(self._safe_batch([req])[0])
-                env, state = saved[i]
-                env.set_sim_state(state)
-        else:
-            answers = self._safe_batch(requests)
+            # Privileged planners (the oracle) read the live state: the flattened sim state always,
+            # the env object itself only when it lives in this process. They must not move it.
+            env, sim_state = (
+                (envs.planner_env(i), envs.sim_state(i)) if self.needs_env else (None, None)
+            )
+            ctx = deps.plan_context(env, self.s.suite, self.task_id, init_ids[i], step, sim_state)
+            requests.append(
+                deps.plan_request(frames[i]["images"][PLANNER_CAMERA], instruction, ctx)
+            )
+        answers = self._safe_batch(requests)
         for i, trace in zip(idx, answers, strict=True):
             trackers[i].update(step, trace)
             err = trace.meta.get("trace_error_px") if trace.meta else None
@@ -369,7 +382,9 @@ class TaskRunner:
         try:
             return self.planner.plan_batch(requests)
         except Exception as exc:  # a broken planner never ends a rollout: counted as failures
-            return [deps.failed_trace("error", error=f"{type(exc).__name__}: {exc}") for _ in requests]
+            return [
+                deps.failed_trace("error", error=f"{type(exc).__name__}: {exc}") for _ in requests
+            ]
 
 
 def _mean_trace_error(tracker) -> float | None:

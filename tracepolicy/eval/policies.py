@@ -88,8 +88,12 @@ class ObsHistory:
     def push(self, obs: dict) -> None:
         missing = [c for c in self.cameras if c not in obs.get("images", {})]
         if missing:
-            raise KeyError(f"observation lacks cameras {missing}; it has {sorted(obs.get('images', {}))}")
-        self.frames.append({"images": {c: obs["images"][c] for c in self.cameras}, "state": obs["state"]})
+            raise KeyError(
+                f"observation lacks cameras {missing}; it has {sorted(obs.get('images', {}))}"
+            )
+        self.frames.append(
+            {"images": {c: obs["images"][c] for c in self.cameras}, "state": obs["state"]}
+        )
 
     def stacked(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         frames = list(self.frames)
@@ -134,7 +138,9 @@ class ScriptedPolicy:
         self.actions = np.asarray(actions, np.float32).reshape(-1, 7)
         if len(self.actions) == 0:
             raise ValueError("ScriptedPolicy needs at least one action")
-        self.meta = PolicyMeta(tuple(cameras), int(resolution), n_obs_steps, n_action_steps, trace_mode)
+        self.meta = PolicyMeta(
+            tuple(cameras), int(resolution), n_obs_steps, n_action_steps, trace_mode
+        )
         self.record = record
         self.seen: list[dict] = []
         self._steps: np.ndarray | None = None
@@ -147,7 +153,9 @@ class ScriptedPolicy:
         if self._steps is None or len(self._steps) != b:
             self._steps = np.zeros(b, int)
         if self.record:
-            self.seen.append({k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in obs_batch.items()})
+            self.seen.append(
+                {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in obs_batch.items()}
+            )
         n = self.meta.n_action_steps
         idx = np.minimum(self._steps[:, None] + np.arange(n)[None], len(self.actions) - 1)
         self._steps += n

@@ -118,4 +118,6 @@ class EpisodeLog:
         self.episodes[key] = record.to_dict()
 
     def records(self) -> list[dict[str, Any]]:
-        return sorted(self.episodes.values(), key=lambda r: (r["suite"], r["task_id"], r["init_state_id"]))
+        return sorted(
+            self.episodes.values(), key=lambda r: (r["suite"], r["task_id"], r["init_state_id"])
+        )

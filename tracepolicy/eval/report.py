@@ -71,7 +71,9 @@ def markdown_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_reports(out_dir: Path, run: dict[str, Any], episodes: list[dict[str, Any]]) -> dict[str, Any]:
+def write_reports(
+    out_dir: Path, run: dict[str, Any], episodes: list[dict[str, Any]]
+) -> dict[str, Any]:
     summary = build_summary(run, episodes)
     atomic_write_json(Path(out_dir) / "summary.json", summary)
     atomic_write_text(Path(out_dir) / "results.md", markdown_table(summary))

@@ -35,11 +35,15 @@ def drop_points(points: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """Refill the dropped points by interpolating along the point index between kept ones."""
     idx = np.arange(len(points))
     kept = idx[keep]
-    return np.stack([np.interp(idx, kept, points[kept, d]) for d in range(2)], axis=1).astype(np.float32)
+    return np.stack([np.interp(idx, kept, points[kept, d]) for d in range(2)], axis=1).astype(
+        np.float32
+    )
 
 
 class CorruptedPlanner(Planner):
-    def __init__(self, planner: Planner, noise_px: float = 0.0, point_dropout: float = 0.0, seed: int = 0):
+    def __init__(
+        self, planner: Planner, noise_px: float = 0.0, point_dropout: float = 0.0, seed: int = 0
+    ):
         if noise_px < 0:
             raise ValueError(f"noise_px must be >= 0 pixels, got {noise_px}")
         if not 0.0 <= point_dropout < 1.0:
@@ -51,15 +55,23 @@ class CorruptedPlanner(Planner):
         self.name = planner.name
         self.max_concurrency = planner.max_concurrency
         # Privileged planners stay privileged through the wrapper.
-        self.needs_env = getattr(planner, "needs_env", False) or getattr(planner, "name", "") == "oracle"
+        self.needs_env = (
+            getattr(planner, "needs_env", False) or getattr(planner, "name", "") == "oracle"
+        )
 
     def settings(self) -> dict[str, Any]:
         return {"noise_px": self.noise_px, "point_dropout": self.point_dropout, "seed": self.seed}
 
     def identity(self) -> dict[str, Any]:
-        return {"name": f"{self.planner.name}+corrupted", "settings": self.settings(), "inner": self.planner.identity()}
+        return {
+            "name": f"{self.planner.name}+corrupted",
+            "settings": self.settings(),
+            "inner": self.planner.identity(),
+        }
 
-    def corrupt(self, trace: Trace, image_hw: tuple[int, int], context: PlanContext | None) -> Trace:
+    def corrupt(
+        self, trace: Trace, image_hw: tuple[int, int], context: PlanContext | None
+    ) -> Trace:
         if not trace.valid:
             return trace
         h, w = image_hw
@@ -71,15 +83,26 @@ class CorruptedPlanner(Planner):
         keep[[0, -1]] = True  # the start and the goal anchor the interpolation
         pts = drop_points(pts, keep)
         err = float(np.linalg.norm((pts - clean) * scale, axis=1).mean())
-        return replace(trace, points=pts, meta={**trace.meta, "trace_error_px": err, "dropped": int((~keep).sum())})
+        return replace(
+            trace,
+            points=pts,
+            meta={**trace.meta, "trace_error_px": err, "dropped": int((~keep).sum())},
+        )
 
-    def plan(self, image: np.ndarray, instruction: str, context: PlanContext | None = None) -> Trace:
-        return self.corrupt(self.planner.safe_plan(image, instruction, context), image.shape[:2], context)
+    def plan(
+        self, image: np.ndarray, instruction: str, context: PlanContext | None = None
+    ) -> Trace:
+        return self.corrupt(
+            self.planner.safe_plan(image, instruction, context), image.shape[:2], context
+        )
 
     def plan_batch(self, requests: Sequence[PlanRequest]) -> list[Trace]:
         requests = list(requests)
         answers = self.planner.plan_batch(requests)
-        return [self.corrupt(t, r.image.shape[:2], r.context) for t, r in zip(answers, requests, strict=True)]
+        return [
+            self.corrupt(t, r.image.shape[:2], r.context)
+            for t, r in zip(answers, requests, strict=True)
+        ]
 
     def close(self) -> None:
         self.planner.close()
@@ -112,10 +135,19 @@ def run_sweep(
     for level in sweep_levels(noise_px, dropout):
         wrapped = CorruptedPlanner(planner, seed=seed, **level)
         summary = evaluate(
-            policy, wrapped, settings, out_dir / level_name(level), checkpoint=checkpoint,
-            label=level_name(level), progress=progress,
+            policy,
+            wrapped,
+            settings,
+            out_dir / level_name(level),
+            checkpoint=checkpoint,
+            label=level_name(level),
+            progress=progress,
         )
-        errors = [e["trace_error_px"] for e in _episodes(out_dir / level_name(level)) if e["trace_error_px"] is not None]
+        errors = [
+            e["trace_error_px"]
+            for e in _episodes(out_dir / level_name(level))
+            if e["trace_error_px"] is not None
+        ]
         for suite, s in summary["suites"].items():
             rows.append(
                 {
@@ -139,7 +171,11 @@ def _episodes(folder: Path) -> list[dict]:
     import json
 
     log = folder / "episodes.jsonl"
-    return [json.loads(ln) for ln in log.read_text().splitlines() if ln.strip()] if log.exists() else []
+    return (
+        [json.loads(ln) for ln in log.read_text().splitlines() if ln.strip()]
+        if log.exists()
+        else []
+    )
 
 
 def sweep_markdown(result: dict[str, Any]) -> str:
@@ -164,10 +200,19 @@ def plot_sweep(result: dict[str, Any], path: str | Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    for kind, key, marker in (("gaussian noise", "noise_px", "o"), ("point dropout", "point_dropout", "s")):
-        rows = [r for r in result["rows"] if r[key] > 0 or (kind == "gaussian noise" and r["point_dropout"] == 0)]
+    for kind, key, marker in (
+        ("gaussian noise", "noise_px", "o"),
+        ("point dropout", "point_dropout", "s"),
+    ):
+        rows = [
+            r
+            for r in result["rows"]
+            if r[key] > 0 or (kind == "gaussian noise" and r["point_dropout"] == 0)
+        ]
         for suite in sorted({r["suite"] for r in rows}):
-            rs = sorted((r for r in rows if r["suite"] == suite), key=lambda r: r["mean_trace_error_px"])
+            rs = sorted(
+                (r for r in rows if r["suite"] == suite), key=lambda r: r["mean_trace_error_px"]
+            )
             x = [r["mean_trace_error_px"] for r in rs]
             y = [100 * r["success_rate"] for r in rs]
             lo = [100 * (r["success_rate"] - r["ci95"][0]) for r in rs]

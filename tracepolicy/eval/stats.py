@@ -16,7 +16,9 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
     which matters for the small per-task counts of LIBERO (50 episodes).
     """
     if n < 0 or successes < 0 or successes > n:
-        raise ValueError(f"wilson_interval: need 0 <= successes <= n, got successes={successes}, n={n}")
+        raise ValueError(
+            f"wilson_interval: need 0 <= successes <= n, got successes={successes}, n={n}"
+        )
     if n == 0:
         return 0.0, 1.0
     p = successes / n

@@ -25,7 +25,7 @@ PRESET_POLICY_DIMS: dict[str, dict[str, Any]] = {
         "down_dims": [16, 32],
         "n_groups": 4,
         "diffusion_step_embed_dim": 16,
-        "encoder_widths": [8, 8, 16, 16],
+        "encoder_widths": [8, 16],
         "spatial_softmax_keypoints": 8,
         "encoder_feature_dim": 16,
         "condition_dim": 16,
@@ -151,6 +151,13 @@ class PolicyConfig:
             fail("diffusion_step_embed_dim", self.diffusion_step_embed_dim, "an even integer >= 4")
         if not self.encoder_widths or min(self.encoder_widths) < 1:
             fail("encoder_widths", self.encoder_widths, "a non-empty list of positive widths")
+        if self.feature_map_size < 2:
+            fail(
+                "encoder_widths",
+                self.encoder_widths,
+                f"fewer stages: a {self.crop_size}px crop leaves a {self.feature_map_size}x"
+                f"{self.feature_map_size} map, too small for spatial-softmax keypoints",
+            )
         if self.trace_raster_channels not in (1, 2):
             fail("trace_raster_channels", self.trace_raster_channels, "1 or 2")
         if self.trace_raster_width <= 0:
@@ -161,6 +168,15 @@ class PolicyConfig:
     @property
     def crop_size(self) -> int:
         return max(1, int(self.image_size * self.crop_ratio))
+
+    @property
+    def feature_map_size(self) -> int:
+        """Side of the encoder's last feature map (stem conv /2, max-pool /2, /2 per later stage)."""
+        side = (self.crop_size - 1) // 2 + 1
+        side = (side - 1) // 2 + 1
+        for _ in self.encoder_widths[1:]:
+            side = (side - 1) // 2 + 1
+        return side
 
     def camera_channels(self, camera: str) -> int:
         """Input channels of a camera's encoder (raster mode adds channels to the trace camera)."""

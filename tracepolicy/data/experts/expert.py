@@ -173,11 +173,23 @@ class ScriptedExpert:
                 yield from skills.move_to(ctx, front + [0, 0, 0.03], tol=0.02, max_steps=60)
                 yield from skills.move_to(ctx, front, tol=0.01, max_steps=40)
                 yield from skills.move_to(
-                    ctx, handle + pull * 0.012, tol=0.008, max_steps=30, speed=0.5
+                    ctx, handle - pull * 0.01, tol=0.012, max_steps=30, speed=0.6
                 )
-                yield from skills.hold(ctx, 12, CLOSE)
-                end = scene.eef_pos + pull * travel
-                yield from skills.slide(ctx, list(np.linspace(scene.eef_pos, end, 5)[1:]), speed=0.5)
+                ctx.log.append(f"handle offset {np.round(scene.eef_pos - handle, 3)}")
+                yield from skills.hold(ctx, 14, CLOSE)
+                # Pull with a carrot ahead of the hand (steady force) until the joint is open;
+                # slowly, since a fast pull slips off the handle.
+                speed = self.rng.uniform(0.3, 0.45)
+                start_q = scene.joint_qpos(stage.joint)
+                height = scene.eef_pos[2]
+                for _ in range(int(travel / 0.002)):
+                    if articulation_is(self.env, scene, stage.target, state) and abs(
+                        scene.joint_qpos(stage.joint) - start_q
+                    ) >= abs(goal_q - start_q):
+                        break
+                    carrot = scene.eef_pos + pull * 0.04
+                    carrot[2] = height
+                    yield ctx.action(carrot, speed=speed)
                 yield from skills.hold(ctx, 6, OPEN)
                 yield from skills.move_to(ctx, scene.eef_pos + pull * 0.08, tol=0.02, max_steps=30)
             else:

@@ -1,0 +1,61 @@
+import numpy as np
+import pytest
+from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES, get_task, n_tasks
+from tracepolicy.envs.libero.render import is_gl_error, retry_gl
+
+
+def test_task_spec():
+    spec = get_task("libero_goal", 8)
+    assert spec.name == "put_the_bowl_on_the_plate"
+    assert spec.language == "put the bowl on the plate"
+    assert spec.bddl_path.endswith("put_the_bowl_on_the_plate.bddl")
+    assert spec.init_states.shape[0] == 50 and spec.init_states.ndim == 2
+    assert EPISODE_LIMITS == {
+        "libero_spatial": 220,
+        "libero_object": 280,
+        "libero_goal": 300,
+        "libero_10": 520,
+        "libero_90": 400,
+    }
+    assert {s: n_tasks(s) for s in SUITES} == {s: (90 if s == "libero_90" else 10) for s in SUITES}
+
+
+def test_unknown_suite_and_task_are_named():
+    with pytest.raises(ValueError, match="'libero_gaol'.*libero_goal"):
+        get_task("libero_gaol", 0)
+    with pytest.raises(ValueError, match=r"10.*libero_goal.*\[0, 10\)"):
+        get_task("libero_goal", 10)
+    with pytest.raises(ValueError, match="task id"):
+        get_task("libero_goal", np.float64(1.0))
+
+
+def test_gl_errors_are_retried_then_reported():
+    calls = []
+
+    def flaky():
+        calls.append(1)
+        if len(calls) < 3:
+            raise RuntimeError("Failed to initialize EGL display")
+        return "renderer"
+
+    assert retry_gl(flaky, "a renderer", attempts=3, delay_s=0) == "renderer"
+    assert len(calls) == 3
+
+    def broken():
+        raise RuntimeError("eglMakeCurrent failed: framebuffer incomplete")
+
+    with pytest.raises(
+        RuntimeError, match="could not create a renderer after 2 attempts.*MUJOCO_GL"
+    ):
+        retry_gl(broken, "a renderer", attempts=2, delay_s=0)
+
+    def bad_argument():
+        calls.append(1)
+        raise ValueError("width must be positive")
+
+    calls.clear()
+    with pytest.raises(ValueError, match="width"):
+        retry_gl(bad_argument, "a renderer", attempts=3, delay_s=0)
+    assert len(calls) == 1  # not a GL error: no retry
+    assert is_gl_error(RuntimeError("EGL_BAD_ALLOC"))
+    assert not is_gl_error(KeyError("agentview"))
