@@ -26,9 +26,10 @@ resolution: auto           # auto = the checkpoint's training frames (data_resol
 device: cpu
 progress: true
 
-sweep:                     # mode=sweep only
-  noise_px: [0, 2, 4, 8, 16]
-  point_dropout: [0.25, 0.5, 0.75]
+sweep:                     # mode=sweep only; the clean trace is always evaluated first
+  noise_px: [2, 4, 8, 16, 32]      # gaussian sigma per point, pixels of a 128-px agentview frame
+  point_dropout: [0.25, 0.5, 0.75] # dropped points refilled by interpolation (ends kept)
+  trace_dropout: [0.25, 0.5]       # probability a query returns no trace at all
   seed: 0
 
 hydra:

@@ -290,6 +290,22 @@ def random_shift(images: torch.Tensor, traces: torch.Tensor, max_px: int, gen: t
     return out.round().to(torch.uint8).permute(0, 2, 3, 1), shifted
 
 
+def instruction_means(train_set: TraceSamples, instructions: Sequence[str]) -> np.ndarray:
+    """The mean training trace of each query's instruction (the overall mean for unseen ones)."""
+    overall = train_set.traces.mean(axis=0)
+    by_text = {
+        text: train_set.traces[[i for i, s in enumerate(train_set.instructions) if s == text]].mean(
+            axis=0
+        )
+        for text in set(train_set.instructions)
+    }
+    return (
+        np.stack([by_text.get(text, overall) for text in instructions])
+        if instructions
+        else overall[None, :0]
+    )
+
+
 def pixel_errors(
     pred: np.ndarray, target: np.ndarray, resolution: tuple[int, int]
 ) -> dict[str, float]:
@@ -443,8 +459,12 @@ def train(
                 metrics[name] = pixel_errors(
                     predict(model, part.images, part.instructions), part.traces, samples.resolution
                 )
+                # Baselines that ignore the image: one mean trace, and the mean trace per instruction.
                 metrics[f"{name}_mean_trace_baseline"] = pixel_errors(
                     np.broadcast_to(mean_trace, part.traces.shape), part.traces, samples.resolution
+                )
+                metrics[f"{name}_instruction_mean_baseline"] = pixel_errors(
+                    instruction_means(train_set, part.instructions), part.traces, samples.resolution
                 )
         return metrics
 

@@ -24,6 +24,7 @@ from tracepolicy.data import labels
 
 class OraclePlanner(Planner):
     name = "oracle"
+    needs_env = True  # the harness hands it the live env (or the live state) in PlanContext
 
     def __init__(self, max_steps: int = 300, seed: int = 0, render_profile: str = "fast"):
         if max_steps < 1:
@@ -48,7 +49,7 @@ class OraclePlanner(Planner):
         if context is None:
             raise ValueError("the oracle needs a PlanContext with the env (or its sim_state)")
         env = context.env
-        state = getattr(context, "sim_state", None)
+        state = context.sim_state
         suite, task_id, init_id = context.suite, context.task_id, context.init_state_id
         if env is not None:
             state = env.get_sim_state()
@@ -83,7 +84,8 @@ class OraclePlanner(Planner):
         self, suite: str, task_id: int, init_id: int, state: np.ndarray, size, step=0
     ):
         """Run the expert from ``state`` to the end of its current stage in the shadow env.
-        Returns (states (n, S), the stage as a ``labels.Stage`` over those states)."""
+        Returns (states (n, S), the stage as a ``labels.Stage`` over those states, whether the
+        expert completed the stage)."""
         from tracepolicy.data.experts import ScriptedExpert
 
         env = self._shadow_env(suite, task_id, size)
@@ -95,20 +97,23 @@ class OraclePlanner(Planner):
         pending = [s for s in expert.stages if not env.robosuite_env._eval_predicate(s.predicate)]
         stage = (pending or expert.stages[-1:])[0]
         states = [env.get_sim_state()]
+        completed = not pending
         if pending:
             expert.stages = pending
             stream = expert.actions()
             for _ in range(self.max_steps):
                 action = next(stream)
                 if expert.current_stage != 0:  # the expert moved on: the stage is over
+                    completed = expert.failed_stage is None
                     break
                 _, _, terminated, _, info = env.step_physics(np.clip(action, -1.0, 1.0))
                 states.append(env.get_sim_state())
                 if terminated or info["is_success"]:
+                    completed = bool(info["is_success"])
                     break
         states = np.asarray(states)
         st = labels.Stage(stage.kind, stage.object, stage.target, 0, len(states))
-        return states, st
+        return states, st, completed
 
     def plan(
         self, image: np.ndarray, instruction: str, context: PlanContext | None = None
@@ -117,7 +122,7 @@ class OraclePlanner(Planner):
         img = check_image(image)
         suite, task_id, init_id, state = self._live(context)
         size = tuple(int(v) for v in img.shape[:2])
-        states, stage = self.rollout_stage(
+        states, stage, completed = self.rollout_stage(
             suite, task_id, init_id, state, size, step=context.step if context else 0
         )
         env = self._shadow
@@ -130,6 +135,7 @@ class OraclePlanner(Planner):
                 "stage": stage.to_dict(),
                 "fallback": bool(out.fallback_once[0]),
                 "rollout_steps": len(states) - 1,
+                "stage_completed": completed,  # False: the expert failed or ran out of steps
             },
         )
 

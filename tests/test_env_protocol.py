@@ -87,26 +87,26 @@ def test_state_is_eef_pose_axis_angle_and_gripper(env):
 
 
 def test_same_actions_give_identical_states_with_and_without_rendering(env):
-    actions = _actions(24)
+    actions = _actions(16)
     env.reset(options={"init_state_id": 5})
     physics_states = []
     for a in actions:
         env.step_physics(a)
         physics_states.append(env.get_sim_state())
     env.reset(options={"init_state_id": 5})
-    for i, a in enumerate(actions[:8]):
+    for i, a in enumerate(actions[:4]):
         obs, *_ = env.step(a)
         assert np.array_equal(env.get_sim_state(), physics_states[i])
     # images from step() equal an on-demand render of the same state
     for cam, img in env.render_images().items():
         assert np.array_equal(img, obs["images"][cam])
-    result = env.execute_chunk(actions[8:16], n_render=2)
+    result = env.execute_chunk(actions[4:12], n_render=2)
     assert result.n_steps == 8 and len(result.rendered) == 2
-    assert "images" not in result.observations[0]
-    assert np.array_equal(env.get_sim_state(), physics_states[15])
+    assert "images" not in result.observations[0] and "images" in result.observations[-2]
+    assert np.array_equal(env.get_sim_state(), physics_states[11])
     for cam, img in env.render_images().items():
         assert np.array_equal(img, result.obs["images"][cam])
-    for a in actions[16:]:
+    for a in actions[12:]:
         env.step(a)
     assert np.array_equal(env.get_sim_state(), physics_states[-1])
 

@@ -68,7 +68,7 @@ def test_compare_table_from_two_result_files(two_runs, tmp_path):
     # Paper-style suite row and the per-task delta.
     assert "| DP | 55.0 | 55.0 |" in md and "| DP+trace | 90.0 | 90.0 |" in md
     assert "| libero_goal | 0: task_0 | 30.0 [11, 60] | 80.0 [49, 94] | +50.0 |" in md
-    assert "| DP (paper) | 64.3 | 64.4 |" in md
+    assert "| DP (paper) | 64.3 | 64.3 |" in md  # Avg over the suites shown
     saved = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert saved["suites"] == json.loads(json.dumps(result["suites"]))
     png = np.asarray(Image.open(tmp_path / "cmp" / "compare.png"))
@@ -107,3 +107,21 @@ def test_compare_cli_exit_code(two_runs, tmp_path):
     assert main(["compare", str(two_runs[0]), str(two_runs[1]), "--out", str(tmp_path / "c")]) == 0
     fewer = _write_run(tmp_path / "f", "fewer", {0: [1, 1]})
     assert main(["compare", str(two_runs[0]), str(fewer), "--out", str(tmp_path / "c2")]) == 1
+
+
+def test_paper_form_table_over_four_suites(tmp_path):
+    suites = ["libero_goal", "libero_spatial", "libero_object", "libero_10"]
+    runs = []
+    for label, wins in [("DP", [5, 6, 7, 4]), ("DP+trace", [8, 9, 8, 7])]:
+        folder = tmp_path / label
+        for suite, w in zip(suites, wins, strict=True):
+            _write_run(folder, label, {0: [1] * w + [0] * (10 - w)}, suite=suite)
+        runs.append(folder)
+    result = compare_runs(runs)
+    assert result["average_over_suites"]["DP"] == pytest.approx(0.55)
+    assert result["average_over_suites"]["DP+trace"] == pytest.approx(0.8)
+    md = markdown(result)
+    assert "| arm | Goal | Spatial | Object | Long | Avg |" in md
+    assert "| DP | 50.0 | 60.0 | 70.0 | 40.0 | 55.0 |" in md
+    assert "| DP (paper) | 64.3 | 76.1 | 71.4 | 45.9 | 64.4 |" in md
+    assert "| DP + Embodied-R1 trace (paper) | 80.7 | 89.6 | 78.7 | 68.7 | 79.4 |" in md

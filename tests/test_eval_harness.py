@@ -147,18 +147,36 @@ def test_trace_schedule_queries_at_multiples_of_k(trace_arm):
     assert json.loads((out / "run.json").read_text())["planner"]["name"] == "line"
 
 
-def test_planner_failures_are_counted_not_fatal(tmp_path):
-    policy = ScriptedPolicy(
-        _actions(), cameras=("agentview",), resolution=32, trace_mode="tokens", record=True
-    )
-    summary = evaluate(
-        policy, BrokenPlanner(), _settings(episodes_per_task=1), tmp_path, progress=False
-    )
-    (ep,) = _episodes(tmp_path)
-    assert ep["length"] == LIMIT and ep["planner_failures"] == 1
-    assert ep["planner_failure_kinds"] == {"error": 1}
+class NanOnSecondEpisode(ScriptedPolicy):
+    """Emits NaN actions in the second chunk of its second episode (a diverged network)."""
+
+    def __init__(self, **kw):
+        super().__init__(_actions(), **kw)
+        self.episodes = 0
+
+    def reset(self):
+        super().reset()
+        self.episodes += 1
+
+    def predict_action_chunk(self, obs_batch):
+        out = super().predict_action_chunk(obs_batch)
+        if self.episodes == 2 and self._steps[0] == 16:
+            out = out.copy()
+            out[:, 3] = np.nan
+        return out
+
+
+def test_planner_failures_and_bad_actions_are_counted_not_fatal(tmp_path):
+    policy = NanOnSecondEpisode(cameras=("agentview",), resolution=32, trace_mode="tokens", record=True)
+    summary = evaluate(policy, BrokenPlanner(), _settings(episodes_per_task=2), tmp_path, progress=False)
+    ep0, ep1 = _episodes(tmp_path)
+    assert ep0["length"] == LIMIT and ep0["planner_failures"] == 1 and ep0["policy_error"] is None
+    assert ep0["planner_failure_kinds"] == {"error": 1}
     assert not policy.seen[0]["trace_valid"].any()  # the policy got no trace, and ran on
-    assert summary["suites"][SUITE]["planner_failures"] == 1
+    assert ep1["policy_error"] == "non-finite actions at step 8" and ep1["length"] == 8
+    assert not ep1["success"] and ep1["sim_error"] is None
+    s = summary["suites"][SUITE]
+    assert s["planner_failures"] == 2 and s["policy_errors"] == 1 and s["episodes"] == 2
 
 
 class CrashingPolicy(ScriptedPolicy):

@@ -53,8 +53,8 @@ def test_oracle_trace_runs_from_the_bowl_to_the_plate(live):
 
 def test_oracle_from_a_flat_state_matches_the_env_context(live):
     env, obs, planner, trace = live
-    ctx = PlanContext(suite=SUITE, task_id=TASK_ID, init_state_id=1)
-    ctx.sim_state = env.get_sim_state()  # what a harness passes for an env in another process
+    # What a harness passes for an env that lives in another process.
+    ctx = PlanContext(suite=SUITE, task_id=TASK_ID, init_state_id=1, sim_state=env.get_sim_state())
     again = planner.plan(obs["images"]["agentview"], obs["instruction"], ctx)
     np.testing.assert_allclose(again.points, trace.points, atol=1e-6)  # deterministic per query
 

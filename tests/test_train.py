@@ -154,31 +154,39 @@ def test_non_finite_loss_stops_with_a_clear_message():
 @pytest.mark.slow
 def test_one_demo_is_overfitted(tmp_path):
     root = tmp_path / "demos"
-    files = write_tiny_suite(root, tasks=(0,), demos_per_task=1, lengths=(24,), size=32)
+    files = write_tiny_suite(root, tasks=(0,), demos_per_task=1, lengths=(10,), size=32)
     cfg = _smoke(
         root,
         "suite.tasks=[0]",
-        "steps=300",
-        "batch_size=16",
-        "save_every=300",
+        "steps=400",
+        "batch_size=10",
+        "save_every=400",
         "optim.lr=3e-3",
+        "optim.scheduler=constant_with_warmup",
         "optim.warmup_steps=10",
         "ema.enabled=false",
         "policy.num_inference_steps=10",
         "policy.crop_ratio=1.0",
+        "policy.down_dims=[32,64]",
+        "policy.diffusion_step_embed_dim=32",
         "trace=none",
     )
     train(cfg, tmp_path / "run")
     losses = [json.loads(x)["loss"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert np.mean(losses[-20:]) < 0.35 * np.mean(losses[:20])
 
+    from tracepolicy.policy import TracePolicy
+
     policy = load_policy(tmp_path / "run")
     data = DemoDataset(files, image_size=32, require_traces=False, progress=False)
-    idx = np.arange(0, 24, 4)
+    idx = np.arange(10)
     batch = data.get_batch(idx)
     pred = policy.predict_action_chunk(batch, generator=torch.Generator().manual_seed(0))
     start = policy.cfg.n_obs_steps - 1
     target = batch["action"][:, start : start + policy.cfg.n_action_steps]
     err = torch.mean((pred - target) ** 2).item()
+    untrained = TracePolicy(policy.cfg, data.stats()).eval()
+    before = untrained.predict_action_chunk(batch, generator=torch.Generator().manual_seed(0))
     baseline = torch.mean((target - target.mean((0, 1))) ** 2).item()  # predicting the mean action
+    assert err < 0.2 * torch.mean((before - target) ** 2).item()
     assert err < 0.25 * baseline, (err, baseline)

@@ -26,13 +26,15 @@ class RenderProfile:
     name: str
     offsamples: int  # multi-sample anti-aliasing samples of the offscreen buffer
     shadowsize: int  # shadow map side in texels (0 disables shadows)
+    reflection: bool = True  # reflective materials (LIBERO's table, floor) render the scene twice
 
 
 RENDER_PROFILES = {
     # LIBERO's own scene settings (what upstream datasets and evaluations are rendered with).
     "libero": RenderProfile("libero", offsamples=4, shadowsize=4096),
-    # Cheaper on a software GL renderer: no MSAA, a small shadow map (shadows stay visible).
-    "fast": RenderProfile("fast", offsamples=0, shadowsize=1024),
+    # About 3-4x cheaper on a software GL renderer (llvmpipe): no MSAA and no reflections, which
+    # cost ~2x each there; a small shadow map for scenes whose lights cast shadows.
+    "fast": RenderProfile("fast", offsamples=0, shadowsize=1024, reflection=False),
 }
 
 
@@ -106,6 +108,9 @@ class SceneRenderer:
         self.model = model
         self._renderer = retry_gl(
             lambda: mujoco.Renderer(model, self.height, self.width), "a MuJoCo offscreen renderer"
+        )
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(
+            self.profile.reflection
         )
         # Like robosuite: visual meshes (group 1) on, collision meshes (group 0) off.
         self._option = mujoco.MjvOption()

@@ -6,10 +6,16 @@ the upright agentview image, smoothed and resampled to 8 points (``tracepolicy.t
 and normalised by the image size. One physics replay per demo (set state + forward, no rendering)
 gives every body's position at every step; all steps are projected at once.
 
-Stages come from a demo's ``tracepolicy_stages`` attribute (our generator) or, for upstream demos,
-from object motion and gripper contact (``detect_stages``). Fallback: when the manipulated part
-barely moves over its stage (a knob or button turns in place), the trace is the gripper's path to
-and through the contact instead, and ``fallback`` is set for those steps.
+Stages come from a demo's ``tracepolicy_stages`` attribute (our generator; ``start`` inclusive,
+``end`` exclusive) or, for upstream demos, from object motion and gripper contact
+(``detect_stages``). The tracked point of an object is its centre of mass; of an articulated part
+(drawer, door, knob) the geom leading its motion (a drawer's front). Fallback: when the part's
+centre barely moves over its stage (a knob turns in place), the trace is the gripper's path to and
+through the contact instead (up to the last step the fingers touch the part), and ``fallback`` is
+set for those steps.
+
+Replays use the task's ``LiberoEnv`` reset to the demo's ``init_state_id`` (the fixture layout is a
+model parameter, not part of ``states``); upstream demos without it use init state 0.
 
 Output: the sidecar ``{task}_demo.traces.hdf5`` described in docs/ARCHITECTURE.md, written through a
 ``.partial`` file that keeps finished demos, so an interrupted run resumes and the final file
@@ -31,7 +37,8 @@ from tracepolicy.traces import N_POINTS, make_trace, normalize
 LABELLER_VERSION = 1
 CAMERA = "agentview"
 DEFAULT_REQUERY_EVERY = 15
-# A stage whose object travels less than this (metres, path length) counts as "barely moves".
+# A stage whose object's centre travels less than this (metres, path length) "barely moves": a
+# knob turning in place (its geoms sweep an arc, their centre stays) but not a drawer or a door.
 MIN_OBJECT_TRAVEL_M = 0.02
 # Upstream stage detection: a body moving faster than this (m per step) is in motion ...
 MOTION_SPEED_M = 0.001
@@ -180,6 +187,7 @@ class Track:
     bodies: list[int]  # movable body ids
     names: list[str]
     point: np.ndarray  # (T, B, 3) the tracked point of each movable body (see replay_track)
+    centroid: np.ndarray  # (T, B, 3) centre of each body: does it move, or turn in place?
     grip: np.ndarray  # (T, 3) gripper site (between the fingertips)
     contact: np.ndarray  # (T, B) bool: a gripper geom touches the body (or a body below it)
 
@@ -195,10 +203,11 @@ class Track:
 def replay_track(sim, states: np.ndarray, camera_pos=None) -> Track:
     """Set each row of ``states`` and run forward kinematics; record bodies, gripper and contacts.
 
-    The tracked point of a free object is its centre of mass (inside the object, so on its image).
-    An articulated part's mass sits at its joint (a drawer's origin is at the cabinet's base), so
-    it is tracked by one of its own geoms instead: the one nearest ``camera_pos`` in the first
-    state (a drawer's front panel), or its first geom without a camera."""
+    The tracked point of a free object is its centre of mass (inside the object, so on its
+    image). An articulated part's mass sits at its joint (a drawer's origin is at the cabinet's
+    base), so it is tracked by one of its own geoms: the one leading in the direction the part
+    moves over the demo (a drawer's handle side), or, for a part that does not move, the one
+    nearest ``camera_pos``."""
     import mujoco
 
     model, data = sim.model._model, sim.data._data
@@ -223,35 +232,45 @@ def replay_track(sim, states: np.ndarray, camera_pos=None) -> Track:
     site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, GRIP_SITE)
     if site < 0:
         raise LabelError(f"this scene has no site {GRIP_SITE!r}")
+    # Articulated parts: every geom's world position at every step, to pick one afterwards.
+    part_geoms = {
+        i: np.flatnonzero(model.geom_bodyid == b)
+        for i, b in enumerate(bodies)
+        if int(model.jnt_type[model.body_jntadr[b]]) != 0 and (model.geom_bodyid == b).any()
+    }
     T = len(states)
     point = np.empty((T, len(bodies), 3))
-    free = [int(model.jnt_type[model.body_jntadr[b]]) == 0 for b in bodies]
-    part_geom = {}  # movable index -> geom id tracking an articulated part
+    part_pos = {i: np.empty((T, len(g), 3)) for i, g in part_geoms.items()}
     grip = np.empty((T, 3))
     contact = np.zeros((T, len(bodies)), bool)
     for t in range(T):
         sim.set_state_from_flattened(states[t])
         sim.forward()
         point[t] = data.subtree_com[bodies]
-        if t == 0:
-            for i, b in enumerate(bodies):
-                geoms = np.flatnonzero(model.geom_bodyid == b)
-                if free[i] or not len(geoms):
-                    continue
-                if camera_pos is None:
-                    part_geom[i] = int(geoms[0])
-                else:
-                    dist = np.linalg.norm(data.geom_xpos[geoms] - camera_pos, axis=1)
-                    part_geom[i] = int(geoms[np.argmin(dist)])
-        for i, g in part_geom.items():
-            point[t, i] = data.geom_xpos[g]
+        for i, geoms in part_geoms.items():
+            part_pos[i][t] = data.geom_xpos[geoms]
         grip[t] = data.site_xpos[site]
         if data.ncon:
             g = data.contact.geom[: data.ncon]
             for a, b in ((0, 1), (1, 0)):
                 hit = gripper_geom[g[:, a]] & (geom_owner[g[:, b]] >= 0)
                 contact[t, geom_owner[g[hit, b]]] = True
-    return Track(bodies, [_body_name(model, b) for b in bodies], point, grip, contact)
+    centroid = point.copy()
+    for i, pos in part_pos.items():
+        point[:, i] = pos[:, _leading_geom(pos, camera_pos)]
+        centroid[:, i] = pos.mean(axis=1)
+    names = [_body_name(model, b) for b in bodies]
+    return Track(bodies, names, point, centroid, grip, contact)
+
+
+def _leading_geom(pos: np.ndarray, camera_pos) -> int:
+    """Index of the geom (pos: (T, G, 3)) that leads the part's motion, else nearest the camera."""
+    move = (pos[-1] - pos[0]).mean(axis=0)
+    if np.linalg.norm(move) > 1e-3:
+        return int(np.argmax(pos[0] @ (move / np.linalg.norm(move))))
+    if camera_pos is None:
+        return 0
+    return int(np.argmin(np.linalg.norm(pos[0] - np.asarray(camera_pos), axis=1)))
 
 
 # ---------------------------------------------------------------- upstream stage detection
@@ -279,7 +298,7 @@ def detect_stages(track: Track) -> list[Stage]:
     """
     T, B = track.contact.shape
     speed = np.zeros((T, B))
-    speed[1:] = np.linalg.norm(np.diff(track.point, axis=0), axis=2)
+    speed[1:] = np.linalg.norm(np.diff(track.centroid, axis=0), axis=2)
     events = []  # (start, end, body index, travel, touched)
     for b in range(B):
         contact_runs = [
@@ -361,7 +380,7 @@ def label_track(
     stage_ids = stage_of_steps(stages, T)
     cols = [track.index(b) for b in stage_bodies]
     travel = [
-        np.linalg.norm(np.diff(track.point[st.start : st.end, c], axis=0), axis=1).sum()
+        np.linalg.norm(np.diff(track.centroid[st.start : st.end, c], axis=0), axis=1).sum()
         for st, c in zip(stages, cols, strict=True)
     ]
     barely = [tr < MIN_OBJECT_TRAVEL_M for tr in travel]
@@ -518,6 +537,22 @@ def point_on_mask(point_px, mask: np.ndarray, tol_px: float) -> tuple[bool, floa
     return dist <= tol_px, dist
 
 
+def convex_hull_mask(mask: np.ndarray) -> np.ndarray:
+    """The mask filled to the convex hull of its pixel centres."""
+    from scipy.spatial import Delaunay, QhullError
+
+    rows, cols = np.nonzero(mask)
+    if len(rows) < 3:
+        return mask
+    try:
+        hull = Delaunay(np.stack([cols, rows], axis=1))
+    except QhullError:  # all pixels on a line
+        return mask
+    gr, gc = np.mgrid[: mask.shape[0], : mask.shape[1]]
+    inside = hull.find_simplex(np.stack([gc.ravel(), gr.ravel()], axis=1)) >= 0
+    return mask | inside.reshape(mask.shape)
+
+
 def body_mask(env, geoms: np.ndarray, camera: str = CAMERA) -> np.ndarray:
     """Visible pixels of the given geoms in the env's current state (upright)."""
     import mujoco
@@ -561,9 +596,10 @@ def check_demo(
         env.sim.set_state_from_flattened(states[q])
         env.sim.forward()
         start_geoms = gripper if fallback else subtree_geoms(model, part)
-        # The grip point sits between the (open) fingers, not on them: twice the tolerance.
-        start_tol = 2 * tol_px if fallback else tol_px
-        ok, dist = point_on_mask(trace_px[0], body_mask(env, start_geoms, camera), start_tol)
+        start_mask = body_mask(env, start_geoms, camera)
+        if fallback:  # the grip point sits between the open fingers: the gripper's hull counts
+            start_mask = convex_hull_mask(start_mask)
+        ok, dist = point_on_mask(trace_px[0], start_mask, tol_px)
         what = "gripper" if fallback else stage.object
         out.append(LabelCheck(demo, q, "start_on_object", ok, f"{dist:.1f} px from {what}"))
         if stage.target and stage.kind in PLACEMENT_KINDS:

@@ -66,6 +66,14 @@ def planner_name(planner_cfg: Any) -> str:
     return planner_cfg.get("name") or target.rsplit(".", 1)[-1].removesuffix("Planner").lower()
 
 
+def run_name(checkpoint: str) -> str:
+    """`runs/dp_goal` and `runs/dp_goal/checkpoints/last` -> `dp_goal` (plus the step if named)."""
+    p = Path(checkpoint).resolve()
+    if p.parent.name == "checkpoints":
+        return f"{p.parent.parent.name}_{p.name}"
+    return p.name
+
+
 def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
     from .harness import evaluate
     from .policies import policy_meta
@@ -90,11 +98,7 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
         )
     label = cfg.get("label") or ("DP" if not meta.uses_trace else f"DP+{pname}")
     out_dir = cfg.get("out_dir") or str(
-        Path("outputs")
-        / "eval"
-        / Path(checkpoint).resolve().name
-        / (pname if meta.uses_trace else "none")
-        / settings.suite
+        Path("outputs") / "eval" / run_name(checkpoint) / (pname if meta.uses_trace else "none") / settings.suite
     )
     try:
         if cfg.get("mode", "eval") == "sweep":
@@ -110,8 +114,9 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
                 planner,
                 settings,
                 out_dir,
-                noise_px=sw.get("noise_px", (0, 2, 4, 8, 16)),
-                dropout=sw.get("point_dropout", (0.25, 0.5, 0.75)),
+                noise_px=sw.get("noise_px", (2, 4, 8, 16, 32)),
+                point_dropout=sw.get("point_dropout", (0.25, 0.5, 0.75)),
+                trace_dropout=sw.get("trace_dropout", (0.25, 0.5)),
                 seed=int(sw.get("seed", 0)),
                 checkpoint=checkpoint,
                 progress=cfg.get("progress", True),

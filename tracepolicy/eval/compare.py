@@ -210,12 +210,10 @@ def markdown(result: dict[str, Any]) -> str:
             + " | ".join(cells)
             + f" | {'-' if avg is None else f'{100 * avg:.1f}'} |"
         )
-    for name, row in PAPER_ROWS.items():
-        lines.append(
-            f"| {name} | "
-            + " | ".join(f"{row[s]:.1f}" if s in row else "-" for s, _ in present)
-            + f" | {row['avg']:.1f} |"
-        )
+    for name, row in PAPER_ROWS.items():  # Avg over the suites shown, like the rows above
+        shown = [row[s] for s, _ in present if s in row]
+        avg = f"{sum(shown) / len(shown):.1f}" if shown else "-"
+        lines.append(f"| {name} | " + " | ".join(f"{row[s]:.1f}" if s in row else "-" for s, _ in present) + f" | {avg} |")
     lines += ["", "## Per task (success % [Wilson 95% CI])", ""]
     lines += [
         "| suite | task | " + " | ".join(labels) + f" | Δ ({labels[-1]} − {labels[0]}) |",

@@ -20,6 +20,14 @@ import numpy as np
 from . import deps
 
 
+class EnvError(RuntimeError):
+    """Env workers raised: `errors` maps the env index to its message. Those envs are unusable."""
+
+    def __init__(self, errors: dict[int, str]):
+        super().__init__("; ".join(f"env {i}: {m}" for i, m in sorted(errors.items())))
+        self.errors = errors
+
+
 @dataclass
 class ChunkOutcome:
     """What one env did during one execute_chunk call."""
@@ -83,15 +91,23 @@ class SerialEnvs:
         return cls([deps.make_env(suite, task_id, **env_kwargs) for _ in range(num_envs)])
 
     def reset(self, i: int, init_state_id: int, seed: int) -> tuple[dict, dict]:
-        return self.envs[i].reset(seed=seed, options={"init_state_id": init_state_id})
+        try:
+            return self.envs[i].reset(seed=seed, options={"init_state_id": init_state_id})
+        except Exception as exc:
+            raise EnvError({i: f"{type(exc).__name__}: {exc}"}) from exc
 
     def execute_chunks(
         self, idx: Sequence[int], actions: Sequence[np.ndarray], n_render: Sequence[int]
     ) -> list[ChunkOutcome]:
-        return [
-            chunk_outcome(self.envs[i].execute_chunk(a, n_render=r), len(a))
-            for i, a, r in zip(idx, actions, n_render, strict=True)
-        ]
+        out, errors = [], {}
+        for i, a, r in zip(idx, actions, n_render, strict=True):
+            try:
+                out.append(chunk_outcome(self.envs[i].execute_chunk(a, n_render=r), len(a)))
+            except Exception as exc:  # noqa: PERF203 - one env's crash must not hide the others'
+                errors[i] = f"{type(exc).__name__}: {exc}"
+        if errors:
+            raise EnvError(errors)
+        return out
 
     def sim_state(self, i: int) -> np.ndarray:
         return np.asarray(self.envs[i].get_sim_state())
@@ -100,7 +116,7 @@ class SerialEnvs:
         """The env a privileged planner may read (it must not change its state)."""
         return self.envs[i]
 
-    def close(self) -> None:
+    def close(self, terminate: bool = False) -> None:
         for env in self.envs:
             env.close()
 
@@ -121,13 +137,21 @@ class VectorEnvs:
         pipes = self.vec.parent_pipes
         for i, command, data in items:
             pipes[i].send((command, data))
-        answers, successes = [], []
+        answers, failed = [], 0
         for i, _, _ in items:
-            result, ok = pipes[i].recv()
+            try:
+                result, ok = pipes[i].recv()
+            except (EOFError, ConnectionError) as exc:  # the worker process died outright
+                raise EnvError({i: f"worker died: {type(exc).__name__}: {exc}"}) from exc
             answers.append(result)
-            successes.append(ok)
-        if not all(successes):
-            self.vec._raise_if_errors(successes)  # re-raises the worker's exception here
+            failed += not ok
+        if failed:
+            # A failing gymnasium worker queues (index, type, value, traceback) and exits.
+            errors = {}
+            for _ in range(failed):
+                index, exctype, value, _trace = self.vec.error_queue.get()
+                errors[index] = f"{exctype.__name__}: {value}"
+            raise EnvError(errors)
         return answers
 
     def _call(
@@ -173,8 +197,8 @@ class VectorEnvs:
         """Worker envs cannot be handed over: privileged planners read `sim_state` instead."""
         return None
 
-    def close(self) -> None:
-        self.vec.close()
+    def close(self, terminate: bool = False) -> None:
+        self.vec.close(terminate=terminate)
 
 
 def _index_obs(batched: Any, i: int) -> Any:

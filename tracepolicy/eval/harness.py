@@ -26,7 +26,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from . import deps
-from .envbatch import make_envs, state_digest
+from .envbatch import EnvError, make_envs, state_digest
 from .policies import ObsHistory, build_obs_batch, policy_meta, predict_chunk
 from .records import EpisodeLog, EpisodeRecord, atomic_write_json, read_json
 from .report import write_reports
@@ -209,14 +209,39 @@ class TaskRunner:
 
     def run(self, pending: Sequence[int], log: EpisodeLog, bar) -> None:
         n = min(self.s.num_envs, len(pending))
+        queue = list(pending)
         envs = make_envs(self.s.suite, self.task_id, n, **self.env_kwargs)
         try:
-            for start in range(0, len(pending), n):
-                for rec in self.run_batch(envs, list(pending[start : start + n])):
+            while queue:
+                batch, queue = queue[:n], queue[n:]
+                try:
+                    records = self.run_batch(envs, batch)
+                except EnvError as err:
+                    # The episodes whose env crashed are recorded as simulator errors; the others
+                    # of the batch never finished and run again on fresh envs.
+                    records = [self.error_record(batch[i], msg) for i, msg in sorted(err.errors.items())]
+                    queue = [k for j, k in enumerate(batch) if j not in err.errors] + queue
+                    envs.close(terminate=True)
+                    envs = make_envs(self.s.suite, self.task_id, n, **self.env_kwargs)
+                for rec in records:
                     log.append(rec)
                     bar.update(1)
         finally:
             envs.close()
+
+    def error_record(self, init_state_id: int, message: str) -> EpisodeRecord:
+        s = self.s
+        return EpisodeRecord(
+            suite=s.suite,
+            task_id=self.task_id,
+            task_name=self.spec.name,
+            init_state_id=init_state_id,
+            seed=episode_seed(s.seed, s.suite, self.task_id, init_state_id),
+            success=False,
+            length=0,
+            limit=s.limit,
+            sim_error=f"env crashed: {message}",
+        )
 
     # -- one batch of episodes in lockstep -------------------------------------------------
     def run_batch(self, envs, init_ids: list[int]) -> list[EpisodeRecord]:
@@ -260,6 +285,11 @@ class TaskRunner:
             batch = build_obs_batch(histories, [instruction] * b, traces, valid)
             chunk = predict_chunk(self.policy, batch)[:, : meta.n_action_steps]
             n = chunk.shape[1]
+            for i in idx:
+                if active[i] and not np.isfinite(chunk[i]).all():  # never send NaN into MuJoCo
+                    active[i] = False
+                    outcome[i] = {"success": False, "length": t, "sim_error": None,
+                                  "policy_error": f"non-finite actions at step {t}"}
             for a, z in self._segments(t, n):
                 run_idx = [i for i in idx if active[i]]
                 if not run_idx:
@@ -305,6 +335,7 @@ class TaskRunner:
                     length=outcome[i]["length"],
                     limit=s.limit,
                     sim_error=outcome[i]["sim_error"],
+                    policy_error=outcome[i].get("policy_error"),
                     planner_queries=st.queries,
                     planner_failures=st.num_failures,
                     planner_latency_s=st.latency_sum_s,

@@ -25,7 +25,8 @@ class EpisodeRecord:
     success: bool
     length: int  # policy steps taken (settle steps excluded)
     limit: int
-    sim_error: str | None = None
+    sim_error: str | None = None  # the env's divergence report, or an env crash
+    policy_error: str | None = None  # e.g. the policy produced non-finite actions
     planner_queries: int = 0
     planner_failures: int = 0
     planner_latency_s: float = 0.0

@@ -60,6 +60,7 @@ def summarize_episodes(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
             "planner_failures": sum(e.get("planner_failures", 0) for e in episodes),
             "planner_mean_latency_s": latency / queries if queries else None,
             "sim_errors": sum(1 for e in episodes if e.get("sim_error")),
+            "policy_errors": sum(1 for e in episodes if e.get("policy_error")),
             "wall_s": sum(e.get("wall_s", 0.0) for e in episodes),
         }
     )

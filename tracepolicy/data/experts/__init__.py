@@ -2,12 +2,11 @@
 
 from .expert import ScriptedExpert
 from .plan import STAGE_KINDS, Stage, UnsupportedGoalError, plan_task
-from .rollout import Episode, PhysicsEnv, attempt
+from .rollout import Episode, attempt
 
 __all__ = [
     "STAGE_KINDS",
     "Episode",
-    "PhysicsEnv",
     "ScriptedExpert",
     "Stage",
     "UnsupportedGoalError",

@@ -179,7 +179,7 @@ class ScriptedExpert:
                 yield from skills.hold(ctx, 14, CLOSE)
                 # Pull with a carrot ahead of the hand (steady force) until the joint is open;
                 # slowly, since a fast pull slips off the handle.
-                speed = self.rng.uniform(0.3, 0.45)
+                speed = self.rng.uniform(0.35, 0.5)
                 start_q = scene.joint_qpos(stage.joint)
                 height = scene.eef_pos[2]
                 for _ in range(int(travel / 0.002)):

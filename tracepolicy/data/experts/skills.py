@@ -56,18 +56,23 @@ def yaw_for_fingers(finger_dir: np.ndarray) -> float:
     return float((angle + np.pi / 2) % np.pi - np.pi / 2)
 
 
-def side_orientation(scene: Scene, pointing: np.ndarray) -> np.ndarray:
-    """An eef rotation pointing the gripper along `pointing` with the fingers closing vertically."""
+def side_orientation(scene: Scene, pointing: np.ndarray, tilt: float = 0.0) -> np.ndarray:
+    """An eef rotation pointing the gripper along `pointing` (horizontal), the fingers closing
+    vertically when `tilt` = 0 and tilted by `tilt` radians towards the horizontal: the hand is
+    ~20 cm long along the finger axis, so tilting it keeps its lower edge off the table's clutter."""
     z = np.asarray(pointing, dtype=float) / np.linalg.norm(pointing)
+    side = np.cross(z, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
     best, best_angle = None, np.inf
     for up in (1.0, -1.0):
-        x = np.array([0.0, 0.0, up])
-        x = x - z * (x @ z)
-        x /= np.linalg.norm(x)
-        rot = np.column_stack([x, np.cross(z, x), z])
-        angle = np.linalg.norm(Rotation.from_matrix(rot @ scene.eef_mat.T).as_rotvec())
-        if angle < best_angle:
-            best, best_angle = rot, angle
+        for lean in (1.0, -1.0):
+            x = up * np.cos(tilt) * np.array([0.0, 0.0, 1.0]) + lean * np.sin(tilt) * side
+            x = x - z * (x @ z)
+            x /= np.linalg.norm(x)
+            rot = np.column_stack([x, np.cross(z, x), z])
+            angle = np.linalg.norm(Rotation.from_matrix(rot @ scene.eef_mat.T).as_rotvec())
+            if angle < best_angle:
+                best, best_angle = rot, angle
     return best
 
 

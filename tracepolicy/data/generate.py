@@ -1,0 +1,444 @@
+"""Demo generation: attempt each init state with the scripted expert (physics only), keep the successes,
+then render the kept episodes by replaying their `states`.
+
+    python -m tracepolicy.data generate suite=libero_goal demos_per_task=50 workers=2
+
+Every finished attempt is saved on its own (a one-demo shard, or a small JSON for a failure), so an
+interrupted run loses nothing and a rerun skips what is done; the task's `{task_name}_demo.hdf5` is
+assembled atomically from the shards.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from tracepolicy import paths
+
+GENERATOR_VERSION = "expert-1"
+REPORT_NAME = "generation_report.json"
+# Official obs key of each camera's frames.
+CAMERA_OBS_KEYS = {"agentview": "agentview_rgb", "robot0_eye_in_hand": "eye_in_hand_rgb"}
+
+
+@dataclass
+class GenerateConfig:
+    suite: str = "libero_goal"
+    tasks: list[int] | None = None  # task ids; None: every task of the suite
+    demos_per_task: int = 50
+    init_states: list[int] | None = None  # init state ids to draw from; None: all 50
+    attempts_per_init: int = 2  # a failed init state is retried with another seed up to this often
+    resolution: int = 128
+    cameras: list[str] = field(default_factory=lambda: ["agentview", "robot0_eye_in_hand"])
+    render_profile: str = "libero"
+    seed: int = 0
+    workers: int = 1
+    out_dir: str | None = None  # default: tracepolicy.paths.dataset_dir(suite)
+    max_steps: int | None = None  # default: the suite's episode limit
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.demos_per_task < 1:
+            raise ValueError(f"demos_per_task must be >= 1, got {self.demos_per_task}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.attempts_per_init < 1:
+            raise ValueError(f"attempts_per_init must be >= 1, got {self.attempts_per_init}")
+        if self.resolution < 8:
+            raise ValueError(f"resolution must be >= 8 pixels, got {self.resolution}")
+        if not self.cameras:
+            raise ValueError("cameras must name at least one camera")
+
+
+@dataclass(frozen=True)
+class Job:
+    task_id: int
+    init_state_id: int
+    rep: int  # 0 for the first attempt of an init state, 1.. for retries with other seeds
+
+
+# -- where things go ---------------------------------------------------------------------------
+def _out_dir(cfg: GenerateConfig) -> Path:
+    return Path(cfg.out_dir) if cfg.out_dir else paths.dataset_dir(cfg.suite)
+
+
+def _render_tag(cfg: GenerateConfig) -> str:
+    """Shards are only reusable by runs that render the same way with the same seed."""
+    cams = "+".join(cfg.cameras)
+    return f"{cfg.resolution}px_{cfg.render_profile}_{cams}_seed{cfg.seed}_{GENERATOR_VERSION}"
+
+
+def _shard_dir(cfg: GenerateConfig, task_name: str) -> Path:
+    return _out_dir(cfg) / ".shards" / task_name / _render_tag(cfg)
+
+
+def _shard_stem(job: Job) -> str:
+    return f"init{job.init_state_id:02d}_rep{job.rep}"
+
+
+def _job_seed(cfg: GenerateConfig, job: Job) -> int:
+    return int(np.random.SeedSequence([cfg.seed, job.task_id, job.init_state_id, job.rep]).generate_state(1)[0])
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+# -- one attempt (runs in a worker) ---------------------------------------------------------------
+_ENVS: dict = {}
+
+
+def _env_for(cfg: GenerateConfig, task_id: int):
+    """One LiberoEnv per task and worker process, built lazily inside the worker."""
+    key = (cfg.suite, task_id)
+    if key not in _ENVS:
+        from tracepolicy.envs.libero import LiberoEnv
+
+        for env in _ENVS.values():  # a worker only needs the env of the task it is on
+            env.close()
+        _ENVS.clear()
+        _ENVS[key] = LiberoEnv(
+            cfg.suite,
+            task_id,
+            cameras=tuple(cfg.cameras),
+            resolution=cfg.resolution,
+            render_profile=cfg.render_profile,
+        )
+    return _ENVS[key]
+
+
+def render_episode(env, states: np.ndarray) -> dict[str, np.ndarray]:
+    """Replay `states` (set state + forward) and read each step's frames and proprioception."""
+    frames = {cam: [] for cam in env.cameras}
+    proprio: dict[str, list] = {}
+    for row in states:
+        env.set_sim_state(row)
+        for cam, img in env.render_images().items():
+            frames[cam].append(img)
+        for k, v in env.proprio().items():
+            proprio.setdefault(k, []).append(v)
+    obs = {CAMERA_OBS_KEYS.get(c, f"{c}_rgb"): np.stack(f) for c, f in frames.items()}
+    obs.update({k: np.stack(v) for k, v in proprio.items() if k != "ee_quat"})
+    obs["_ee_quat"] = np.stack(proprio["ee_quat"])
+    return obs
+
+
+def run_job(cfg: GenerateConfig, job: Job) -> dict:
+    """Attempt one init state; on success render it and save its shard. Returns a summary."""
+    from tracepolicy.data.experts import attempt
+    from tracepolicy.data.hdf5 import DemoData, write_demo_file
+
+    env = _env_for(cfg, job.task_id)
+    shard_dir = _shard_dir(cfg, env.spec_task.name)
+    t0 = time.perf_counter()
+    ep = attempt(env, job.init_state_id, _job_seed(cfg, job), cfg.max_steps)
+    t_attempt = time.perf_counter() - t0
+    summary = {
+        "task_id": job.task_id,
+        "init_state_id": job.init_state_id,
+        "rep": job.rep,
+        "success": ep.success,
+        "steps": ep.num_steps,
+        "attempt_s": t_attempt,
+        "render_s": 0.0,
+        "frames": 0,
+        "log": ep.log[-6:],
+    }
+    if not ep.success:
+        _atomic_write_text(shard_dir / f"{_shard_stem(job)}.fail.json", json.dumps(summary))
+        return summary
+    t1 = time.perf_counter()
+    obs = render_episode(env, ep.states)
+    quat = obs.pop("_ee_quat")
+    T = ep.num_steps
+    rewards = np.zeros(T, dtype=np.uint8)
+    rewards[-1] = 1
+    demo = DemoData(
+        actions=ep.actions,
+        states=ep.states,
+        obs=obs,
+        rewards=rewards,
+        dones=rewards.copy(),
+        # Upstream's robot_states: gripper qpos (2), eef pos (3), eef quat (4).
+        robot_states=np.concatenate([obs["gripper_states"], obs["ee_pos"], quat], axis=1),
+        attrs={
+            "model_file": env.sim.model.get_xml(),
+            "init_state": env.spec_task.init_states[job.init_state_id],
+            "init_state_id": job.init_state_id,
+            "tracepolicy_stages": ep.stages,
+            "tracepolicy_seed": _job_seed(cfg, job),
+        },
+    )
+    write_demo_file(shard_dir / f"{_shard_stem(job)}.hdf5", [demo], {})
+    summary["render_s"] = time.perf_counter() - t1
+    summary["frames"] = T * len(cfg.cameras)
+    return summary
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+# -- the task file -------------------------------------------------------------------------------
+def _data_attrs(cfg: GenerateConfig, task_id: int) -> dict:
+    from tracepolicy.envs.libero import get_task
+
+    spec = get_task(cfg.suite, task_id)
+    bddl = Path(spec.bddl_path)
+    env_kwargs = {
+        "bddl_file_name": str(bddl),
+        "camera_names": list(cfg.cameras),
+        "camera_heights": cfg.resolution,
+        "camera_widths": cfg.resolution,
+        "control_freq": 20,
+        "controller": "OSC_POSE",
+    }
+    return {
+        "env_args": {"type": 1, "env_name": spec.name, "bddl_file": str(bddl), "env_kwargs": env_kwargs},
+        "problem_info": {
+            "problem_name": spec.name,
+            "domain_name": "robosuite",
+            "language_instruction": spec.language,
+        },
+        "bddl_file_name": str(bddl),
+        "bddl_file_content": bddl.read_text(),
+        "tracepolicy_image_convention": "upright",
+        "tracepolicy_render_profile": cfg.render_profile,
+        "tracepolicy_resolution": [cfg.resolution, cfg.resolution],
+        "tracepolicy_cameras": list(cfg.cameras),
+        "tracepolicy_generator_version": GENERATOR_VERSION,
+        "tracepolicy_seed": cfg.seed,
+        "tracepolicy_suite": cfg.suite,
+        "tracepolicy_task_id": task_id,
+    }
+
+
+def _candidate_jobs(cfg: GenerateConfig, task_id: int, n_init: int) -> list[Job]:
+    ids = list(range(n_init)) if cfg.init_states is None else list(cfg.init_states)
+    for k in ids:
+        if not 0 <= k < n_init:
+            raise ValueError(f"init_states: id {k} is out of range [0, {n_init}) for {cfg.suite} task {task_id}")
+    # Demos beyond the number of init states reuse init states with other seeds (rep >= 1).
+    reps = max(cfg.attempts_per_init, -(-cfg.demos_per_task // len(ids)))
+    return [Job(task_id, k, r) for r in range(reps) for k in ids]
+
+
+def _assemble(cfg: GenerateConfig, task_id: int, name: str, kept: list[Job]) -> Path:
+    from tracepolicy.data.hdf5 import DemoFileReader, write_demo_file
+
+    shard_dir = _shard_dir(cfg, name)
+
+    def demos():  # one shard in memory at a time
+        for job in kept:
+            with DemoFileReader(shard_dir / f"{_shard_stem(job)}.hdf5") as r:
+                yield r.demo(r.demo_keys[0])
+
+    out = _out_dir(cfg) / f"{name}_demo.hdf5"
+    return write_demo_file(out, demos(), _data_attrs(cfg, task_id))
+
+
+def _existing_file_ok(path: Path, cfg: GenerateConfig) -> bool:
+    from tracepolicy.data.hdf5 import DemoFileReader
+
+    if not path.is_file():
+        return False
+    try:
+        with DemoFileReader(path, validate=False) as r:
+            a = r.data_attrs
+            return (
+                r.num_demos >= cfg.demos_per_task
+                and list(np.asarray(a.get("tracepolicy_resolution", [])).tolist())
+                == [cfg.resolution, cfg.resolution]
+                and list(a.get("tracepolicy_cameras", [])) == list(cfg.cameras)
+                and a.get("tracepolicy_render_profile") == cfg.render_profile
+            )
+    except (OSError, ValueError):
+        return False
+
+
+# -- the driver ----------------------------------------------------------------------------------
+def generate(cfg: GenerateConfig) -> dict[int, dict]:
+    """Generate (or finish generating) the demo files of `cfg`; returns the per-task table."""
+    from tqdm import tqdm
+
+    from tracepolicy.envs.libero import get_task, n_tasks
+
+    task_ids = list(range(n_tasks(cfg.suite))) if cfg.tasks is None else [int(t) for t in cfg.tasks]
+    specs = {t: get_task(cfg.suite, t) for t in task_ids}  # validates suite and ids early
+    out_dir = _out_dir(cfg)
+    table: dict[int, dict] = {}
+    pending: dict[int, list[Job]] = {}
+    done: dict[int, dict[Job, bool]] = {}
+    for t, spec in specs.items():
+        table[t] = {"task": spec.name, "attempts": 0, "successes": 0, "rate": 0.0, "demos": 0}
+        if _existing_file_ok(out_dir / f"{spec.name}_demo.hdf5", cfg):
+            table[t]["status"] = "exists"
+            continue
+        shard_dir = _shard_dir(cfg, spec.name)
+        done[t] = {}
+        for job in _candidate_jobs(cfg, t, spec.n_init_states):
+            stem = shard_dir / _shard_stem(job)
+            if stem.with_suffix(".hdf5").is_file():
+                done[t][job] = True
+            elif stem.with_suffix(".fail.json").is_file():
+                done[t][job] = False
+        pending[t] = [j for j in _candidate_jobs(cfg, t, spec.n_init_states) if j not in done[t]]
+
+    def successes(t):
+        return sum(done[t].values())
+
+    def needed(t):
+        return cfg.demos_per_task - successes(t)
+
+    def next_jobs(in_flight: dict) -> list[Job]:
+        out = []
+        for t in pending:
+            busy = sum(1 for j in in_flight.values() if j.task_id == t)
+            while pending[t] and busy < needed(t) and len(in_flight) + len(out) < 2 * cfg.workers:
+                out.append(pending[t].pop(0))
+                busy += 1
+        return out
+
+    total = sum(max(needed(t), 0) for t in pending)
+    bar = tqdm(total=total, desc=f"demos {cfg.suite}", unit="demo", disable=not cfg.progress)
+    stats = {"attempt_s": 0.0, "render_s": 0.0, "frames": 0}
+
+    def record(job: Job, summary: dict) -> None:
+        done[job.task_id][job] = summary["success"]
+        for k in stats:
+            stats[k] += summary[k]
+        if summary["success"] and successes(job.task_id) <= cfg.demos_per_task:
+            bar.update(1)
+        bar.set_postfix(task=job.task_id, init=job.init_state_id, ok=summary["success"])
+
+    if cfg.workers == 1:
+        while jobs := next_jobs({}):
+            for j in reversed(jobs[1:]):  # one at a time: give the rest back, in order
+                pending[j.task_id].insert(0, j)
+            record(jobs[0], run_job(cfg, jobs[0]))
+    else:
+        ctx = get_context("spawn")  # GL contexts do not survive fork
+        with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_worker_init) as pool:
+            in_flight = {}
+            while True:
+                for job in next_jobs(in_flight):
+                    in_flight[pool.submit(run_job, cfg, job)] = job
+                if not in_flight:
+                    break
+                finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    record(in_flight.pop(fut), fut.result())
+    bar.close()
+
+    for t, spec in specs.items():
+        if t not in done:
+            continue
+        ordered = [j for j in _candidate_jobs(cfg, t, spec.n_init_states) if done[t].get(j)]
+        kept = ordered[: cfg.demos_per_task]
+        attempts = len(done[t])
+        table[t].update(
+            attempts=attempts,
+            successes=successes(t),
+            rate=successes(t) / attempts if attempts else 0.0,
+            demos=len(kept),
+        )
+        if len(kept) >= cfg.demos_per_task:
+            table[t]["file"] = str(_assemble(cfg, t, spec.name, kept))
+            table[t]["status"] = "written"
+        else:
+            table[t]["status"] = f"short: {len(kept)}/{cfg.demos_per_task} demos"
+            if kept:  # still useful: write what there is, clearly counted in num_demos
+                table[t]["file"] = str(_assemble(cfg, t, spec.name, kept))
+    table_stats = {**stats, "wall_s": bar.format_dict.get("elapsed", 0.0)}
+    _write_report(cfg, table, table_stats)
+    return table
+
+
+def _write_report(cfg: GenerateConfig, table: dict[int, dict], stats: dict) -> None:
+    path = _out_dir(cfg) / REPORT_NAME
+    report = {}
+    if path.is_file():
+        try:
+            report = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            report = {}
+    suite_tab = report.setdefault(cfg.suite, {})
+    for t, row in table.items():
+        if row.get("status") != "exists":
+            suite_tab[str(t)] = row
+    report.setdefault("_last_run", {})[cfg.suite] = stats
+    _atomic_write_text(path, json.dumps(report, indent=1))
+
+
+def format_table(table: dict[int, dict]) -> str:
+    lines = [f"{'task':>4}  {'attempts':>8}  {'successes':>9}  {'rate':>6}  {'demos':>5}  name"]
+    for t, row in sorted(table.items()):
+        lines.append(
+            f"{t:>4}  {row['attempts']:>8}  {row['successes']:>9}  {row['rate']:>6.1%}  "
+            f"{row['demos']:>5}  {row['task']}  [{row.get('status', '')}]"
+        )
+    return "\n".join(lines)
+
+
+# -- entry points -------------------------------------------------------------------------------
+def ensure_dataset(
+    suite: str, tasks: list[int] | None = None, demos_per_task: int = 50, **kwargs
+) -> list[Path]:
+    """The demo files of `tasks`, generated first where missing or too small (training calls this)."""
+    cfg = GenerateConfig(suite=suite, tasks=tasks, demos_per_task=demos_per_task, **kwargs)
+    table = generate(cfg)
+    short = {t: r["status"] for t, r in table.items() if r.get("status") not in ("exists", "written")}
+    if short:
+        raise RuntimeError(
+            f"could not generate {demos_per_task} demos for {suite} tasks {sorted(short)}: {short}; "
+            "raise attempts_per_init or lower demos_per_task"
+        )
+    from tracepolicy.envs.libero import get_task
+
+    return [_out_dir(cfg) / f"{get_task(suite, t).name}_demo.hdf5" for t in sorted(table)]
+
+
+def parse_config(argv: list[str]) -> GenerateConfig:
+    """key=value arguments over the structured config: unknown keys and bad types are errors."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    bad = [a for a in argv if "=" not in a]
+    if bad:
+        raise SystemExit(f"generate: expected key=value arguments, got {bad}")
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(GenerateConfig), OmegaConf.from_dotlist(argv))
+        return GenerateConfig(**OmegaConf.to_container(merged))
+    except OmegaConfBaseException as e:
+        raise SystemExit(f"generate: bad argument: {e}") from None
+
+
+def main(argv: list[str]) -> int:
+    if argv and argv[0] in ("-h", "--help"):
+        print(__doc__)
+        print("arguments (key=value):", ", ".join(GenerateConfig.__dataclass_fields__))
+        return 0
+    cfg = parse_config(argv)
+    table = generate(cfg)
+    print(format_table(table))
+    print(f"report: {_out_dir(cfg) / REPORT_NAME}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
