@@ -28,9 +28,13 @@ DEFAULT_BATCH = {"smoke": 8, "cpu": 64, "paper": 8}
 
 
 def matched_config(preset: str) -> PolicyConfig:
-    """The preset's image size and UNet at lerobot's encoder (full ResNet-18 widths), no language."""
+    """The preset's image size and UNet at lerobot's encoder (full ResNet-18 widths), no language.
+
+    ResNet-18's five halvings need >= 64 px for a 2x2 keypoint map, so smoke is matched at 64 px.
+    """
     return PolicyConfig.preset(
         preset,
+        image_size=max(64, PRESET_POLICY_DIMS[preset]["image_size"]),
         cameras=CAMERAS,
         encoder_widths=RESNET18_WIDTHS,
         spatial_softmax_keypoints=32,
@@ -116,79 +120,112 @@ def lerobot_batch(ours: dict) -> dict:
     return batch
 
 
-def time_training(model, loss_fn, batch, steps: int) -> float:
-    """Seconds per optimiser step (after one warm-up step)."""
-    model.train()
-    optimiser = torch.optim.AdamW(model.parameters(), lr=1e-4)
-    times = []
-    for i in range(steps + 1):
+class Runner:
+    """One model's training step, chunk prediction and env-step call on fixed inputs."""
+
+    def __init__(self, model, loss_fn, train_batch, chunk_fn, select_fn, reset_fn):
+        self.model, self.loss_fn, self.train_batch = model, loss_fn, train_batch
+        self.chunk_fn, self.select_fn, self.reset_fn = chunk_fn, select_fn, reset_fn
+        self.optimiser = torch.optim.AdamW(model.parameters(), lr=1e-4)
+        self.params = sum(p.numel() for p in model.parameters())
+        self.times: dict[str, list[float]] = {"train": [], "chunk": [], "select": []}
+
+    def train_step(self) -> float:
+        self.model.train()
         start = time.perf_counter()
-        optimiser.zero_grad(set_to_none=True)
-        loss = loss_fn(batch)
-        loss.backward()
-        optimiser.step()
-        if i > 0:
-            times.append(time.perf_counter() - start)
-    return float(np.median(times))
+        self.optimiser.zero_grad(set_to_none=True)
+        self.loss_fn(self.train_batch).backward()
+        self.optimiser.step()
+        return time.perf_counter() - start
 
-
-def time_calls(fn, repeats: int) -> tuple[float, float]:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
+    def timed(self, kind: str, fn) -> None:
         start = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - start)
-    return float(np.percentile(times, 50)), float(np.percentile(times, 95))
+        self.times[kind].append(time.perf_counter() - start)
+
+    def summary(self, batch: int) -> dict:
+        train_s = float(np.median(self.times["train"]))
+        chunk = self.times["chunk"]
+        return {
+            "params": self.params,
+            "train_s": train_s,
+            "sps": batch / train_s,
+            "chunk": (float(np.percentile(chunk, 50)), float(np.percentile(chunk, 95))),
+            "select": (float(np.mean(self.times["select"])), float(np.percentile(self.times["select"], 95))),
+        }
 
 
-def bench_ours(cfg: PolicyConfig, b: int, steps: int, repeats: int) -> dict:
+def our_runner(cfg: PolicyConfig, b: int) -> Runner:
     gen = torch.Generator().manual_seed(0)
     policy = TracePolicy(cfg, STATS)
-    train_s = time_training(policy, policy.compute_loss, our_batch(cfg, b, gen), steps)
-    policy.eval()
     one = our_batch(cfg, 1, gen)
-    chunk = time_calls(lambda: policy.predict_action_chunk(one), repeats)
-
     obs = {
         "images": {c: one[f"images.{c}"][0, 0].numpy() for c in cfg.cameras},
         "state": one["state"][0, 0].numpy(),
         "instruction": one["instruction"][0],
     }
     trace = one["trace"][0].numpy()
-    policy.reset()
-    select = time_calls(lambda: policy.select_action(obs, trace), repeats * cfg.n_action_steps)
-    n_params = sum(p.numel() for p in policy.parameters())
-    return {"train_s": train_s, "sps": b / train_s, "chunk": chunk, "select": select, "params": n_params}
+    return Runner(
+        policy,
+        policy.compute_loss,
+        our_batch(cfg, b, gen),
+        lambda: policy.predict_action_chunk(one),
+        lambda: policy.select_action(obs, trace),
+        policy.reset,
+    )
 
 
-def bench_lerobot(cfg: PolicyConfig, b: int, steps: int, repeats: int) -> dict:
+def lerobot_runner(cfg: PolicyConfig, b: int) -> Runner:
     gen = torch.Generator().manual_seed(0)
     policy = lerobot_policy(cfg)
-    batch = lerobot_batch(our_batch(cfg, b, gen))
-    train_s = time_training(policy, lambda x: policy.forward(x)[0], batch, steps)
-    policy.eval()
+    train_batch = lerobot_batch(our_batch(cfg, b, gen))
     one = lerobot_batch(our_batch(cfg, 1, gen))
     one.pop("action"), one.pop("action_is_pad")
+    step_obs = {k: v[:, 0] for k, v in one.items()}
 
-    def chunk_call():
+    def chunk():
         policy.reset()  # empty queues: predict from the batch itself
         return policy.predict_action_chunk(one)
 
-    chunk = time_calls(chunk_call, repeats)
-    step_obs = {k: v[:, 0] for k, v in one.items()}
-    policy.reset()
-    select = time_calls(lambda: policy.select_action(dict(step_obs)), repeats * cfg.n_action_steps)
-    n_params = sum(p.numel() for p in policy.parameters())
-    return {"train_s": train_s, "sps": b / train_s, "chunk": chunk, "select": select, "params": n_params}
+    return Runner(
+        policy,
+        lambda x: policy.forward(x)[0],
+        train_batch,
+        chunk,
+        lambda: policy.select_action(dict(step_obs)),
+        policy.reset,
+    )
+
+
+def bench(runners: list[Runner], steps: int, repeats: int, n_action_steps: int) -> None:
+    """Interleave the models call by call, so load from other processes hits them alike."""
+    for r in runners:  # warm-up
+        r.train_step()
+        r.model.eval()
+        r.chunk_fn()
+        r.reset_fn()
+    for _ in range(steps):
+        for r in runners:
+            r.times["train"].append(r.train_step())
+    for r in runners:
+        r.model.eval()
+    for _ in range(repeats):
+        for r in runners:
+            r.timed("chunk", r.chunk_fn)
+    for _ in range(repeats * n_action_steps):
+        for r in runners:
+            r.timed("select", r.select_fn)
 
 
 def row(name: str, r: dict, base: dict | None) -> str:
     ratio = ""
     if base is not None:
-        ratio = f"  x{r['sps'] / base['sps']:.2f} sps   x{base['chunk'][0] / r['chunk'][0]:.2f} faster chunk"
+        ratio = (
+            f"  train x{r['sps'] / base['sps']:.2f}, chunk x{base['chunk'][0] / r['chunk'][0]:.2f} "
+            f"faster vs lerobot"
+        )
     return (
-        f"{name:<34} {r['params'] / 1e6:7.2f}M {r['train_s']:8.3f} {r['sps']:8.1f} "
+        f"{name:<40} {r['params'] / 1e6:7.2f}M {r['train_s']:8.3f} {r['sps']:8.1f} "
         f"{r['chunk'][0] * 1e3:8.1f} {r['chunk'][1] * 1e3:8.1f} "
         f"{r['select'][0] * 1e3:7.2f} {r['select'][1] * 1e3:8.1f}{ratio}"
     )
@@ -206,27 +243,34 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
-    print(f"torch {torch.__version__}, {args.threads} threads")
+    print(f"torch {torch.__version__}, {args.threads} threads; times are medians of interleaved calls")
     header = (
-        f"{'model':<34} {'params':>8} {'s/step':>8} {'samp/s':>8} "
-        f"{'chunk50':>8} {'chunk95':>8} {'sel50':>7} {'sel95':>8}   (ms; select = per env step)"
+        f"{'model':<40} {'params':>8} {'s/step':>8} {'samp/s':>8} "
+        f"{'chunk50':>8} {'chunk95':>8} {'sel/st':>7} {'sel95':>8}   (ms)"
     )
     for preset in args.presets:
         b = args.batch or DEFAULT_BATCH[preset]
         cfg = matched_config(preset)
-        print(f"\n== preset {preset}: {cfg.image_size}px x2 cams, crop {cfg.crop_size}, "
-              f"UNet {cfg.down_dims}, batch {b}, DDIM-{cfg.num_inference_steps}")
+        print(
+            f"\n== preset {preset}: {cfg.image_size}px x2 cams, crop {cfg.crop_size}, "
+            f"UNet {cfg.down_dims}, batch {b}, DDIM-{cfg.num_inference_steps}"
+        )
         print(header)
-        base = None
+        names = ["tracepolicy (matched)"]
+        runners = [our_runner(cfg, b)]
         if not args.no_lerobot:
-            base = bench_lerobot(cfg, b, args.steps, args.repeats)
-            print(row("lerobot DiffusionPolicy (matched)", base, None), flush=True)
-        print(row("tracepolicy (matched)", bench_ours(cfg, b, args.steps, args.repeats), base), flush=True)
+            names.insert(0, "lerobot DiffusionPolicy (matched)")
+            runners.insert(0, lerobot_runner(cfg, b))
         dims = PRESET_POLICY_DIMS[preset]
         if dims["encoder_widths"] != RESNET18_WIDTHS:
             own = PolicyConfig.preset(preset, instructions=["task"], trace_mode="tokens")
-            label = f"tracepolicy {preset} preset (enc {dims['encoder_widths']})"
-            print(row(label, bench_ours(own, b, args.steps, args.repeats), None), flush=True)
+            names.append(f"tracepolicy {preset} preset, enc {dims['encoder_widths']}")
+            runners.append(our_runner(own, b))
+        bench(runners, args.steps, args.repeats, cfg.n_action_steps)
+        results = [r.summary(b) for r in runners]
+        base = results[0] if not args.no_lerobot else None
+        for name, result in zip(names, results, strict=True):
+            print(row(name, result, None if result is base else base), flush=True)
 
 
 if __name__ == "__main__":

@@ -196,7 +196,7 @@ def test_bad_inputs_name_the_value(env):
         env.reset(options={"init_state": 1})
     with pytest.raises(ValueError, match=r"action must be shaped \(7,\)"):
         env.step(np.zeros(6))
-    with pytest.raises(ValueError, match=r"actions must be shaped \(N, 7\)"):
+    with pytest.raises(ValueError, match=r"actions must be shaped \(N >= 1, 7\)"):
         env.execute_chunk(np.zeros(7))
     with pytest.raises(ValueError, match="unknown camera 'no_such_camera'"):
         env.camera_model("no_such_camera")

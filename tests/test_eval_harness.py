@@ -167,8 +167,12 @@ class NanOnSecondEpisode(ScriptedPolicy):
 
 
 def test_planner_failures_and_bad_actions_are_counted_not_fatal(tmp_path):
-    policy = NanOnSecondEpisode(cameras=("agentview",), resolution=32, trace_mode="tokens", record=True)
-    summary = evaluate(policy, BrokenPlanner(), _settings(episodes_per_task=2), tmp_path, progress=False)
+    policy = NanOnSecondEpisode(
+        cameras=("agentview",), resolution=32, trace_mode="tokens", record=True
+    )
+    summary = evaluate(
+        policy, BrokenPlanner(), _settings(episodes_per_task=2), tmp_path, progress=False
+    )
     ep0, ep1 = _episodes(tmp_path)
     assert ep0["length"] == LIMIT and ep0["planner_failures"] == 1 and ep0["policy_error"] is None
     assert ep0["planner_failure_kinds"] == {"error": 1}
@@ -231,11 +235,35 @@ def test_resume_after_interruption(resumed, dp_arm):
         evaluate(again, None, _settings(seed=1), out, label="DP", progress=False)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="env layer: LiberoEnv.reset keeps robosuite's gripper.current_action from the previous "
-    "episode, so the settled state of init state k depends on what ran before (reported to the lead)",
-)
 def test_resumed_run_starts_from_the_same_sim_states(resumed, dp_arm):
+    """An episode's start does not depend on what its env ran before (nor on an interruption)."""
     check = compare_runs([dp_arm[0], resumed[0]])["identical_episodes"]
     assert check["identical"], check
+
+
+@pytest.mark.slow
+def test_parallel_envs_run_the_same_protocol(tmp_path, dp_arm):
+    """num_envs = 2: one AsyncVectorEnv for the task, per-env init states, a done mask."""
+    policy = ScriptedPolicy(
+        _actions(), cameras=("agentview",), resolution=32, trace_mode="tokens", record=True
+    )
+    planner = LinePlanner()
+    summary = evaluate(
+        policy, planner, _settings(num_envs=2, requery_every=6), tmp_path, progress=False
+    )
+    eps = _episodes(tmp_path)
+    assert [e["init_state_id"] for e in eps] == [0, 1, 2]
+    assert [e["env_init_state_id"] for e in eps] == [0, 1, 2]
+    assert all(e["length"] == LIMIT and e["planner_queries"] == 3 for e in eps)
+    # Batches of 2 then 1 (the last env idles); each chunk is predicted for the whole batch.
+    assert [len(b["instruction"]) for b in policy.seen] == [2, 2, 1, 1]
+    # Same first frames and start states as the serial run (other env, other episode order).
+    np.testing.assert_array_equal(
+        policy.seen[0]["images.agentview"][:, 0],
+        np.concatenate([dp_arm[1].seen[j]["images.agentview"][:, 0] for j in (0, 2)]),
+    )
+    assert [e["start_state_sha1"] for e in eps] == [
+        e["start_state_sha1"] for e in _episodes(dp_arm[0])
+    ]
+    assert sorted(c[:2] for c in planner.calls) == [(k, s) for k in range(3) for s in (0, 6, 12)]
+    assert summary["suites"][SUITE]["episodes"] == 3

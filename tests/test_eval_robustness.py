@@ -111,7 +111,12 @@ def test_bad_levels_are_rejected():
 
 
 def test_sweep_plot_and_table(tmp_path):
-    levels = [(0, 0, 0, 0.0, 0.8), (8, 0, 0, 10.0, 0.5), (0, 0.5, 0, 3.0, 0.7), (0, 0, 0.5, None, 0.4)]
+    levels = [
+        (0, 0, 0, 0.0, 0.8),
+        (8, 0, 0, 10.0, 0.5),
+        (0, 0.5, 0, 3.0, 0.7),
+        (0, 0, 0.5, None, 0.4),
+    ]
     rows = [
         {
             "suite": "libero_goal",

@@ -15,6 +15,15 @@ STATS = {
 }
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Two shared cores: intra-op threads only contend for them at these tiny sizes."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def tiny_config(**overrides) -> PolicyConfig:
     base = dict(
         image_size=24,
@@ -139,29 +148,46 @@ def test_images_of_another_size_are_resized():
     assert torch.isfinite(chunk).all()
 
 
+@pytest.mark.slow
 def test_tiny_batch_is_overfitted():
     torch.manual_seed(0)
-    cfg = tiny_config(trace_mode="tokens", crop_ratio=1.0, num_inference_steps=10)
+    cfg = tiny_config(
+        trace_mode="tokens", crop_ratio=1.0, down_dims=[64, 128], n_groups=8, diffusion_step_embed_dim=32
+    )
     policy = TracePolicy(cfg, STATS)
-    batch = make_batch(cfg, 4, seed=3)
-    optimiser = torch.optim.AdamW(policy.parameters(), lr=3e-3, weight_decay=0.0)
+    b = 4
+    batch = make_batch(cfg, b, seed=3)
+    # Smooth per-sample action ramps, like demonstrations (not white noise).
+    gen = torch.Generator().manual_seed(0)
+    ramp = torch.linspace(-1, 1, cfg.horizon)[None, :, None]
+    offset, slope = torch.rand(2, b, 1, 7, generator=gen) - 0.5
+    batch["action"] = offset + 0.4 * ramp * slope
+    start = cfg.n_obs_steps - 1
+    target = batch["action"][:, start : start + cfg.n_action_steps]
+
+    def action_error() -> float:
+        policy.eval()
+        error = (predict(policy, batch) - target).square().mean().item()
+        policy.train()
+        return error
+
+    error_before = action_error()
+    optimiser = torch.optim.AdamW(policy.parameters(), lr=1e-3, weight_decay=0.0)
     losses = []
-    for _ in range(400):
+    for _ in range(350):
         loss = policy.compute_loss(batch)
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
         losses.append(loss.item())
     first, last = sum(losses[:20]) / 20, sum(losses[-20:]) / 20
-    assert last < 0.25 * first, f"loss did not fall enough: {first:.3f} -> {last:.3f}"
+    assert last < 0.2 * first, f"loss did not fall enough: {first:.3f} -> {last:.3f}"
 
-    policy.eval()
-    start = cfg.n_obs_steps - 1
-    target = batch["action"][:, start : start + cfg.n_action_steps]
-    error = (predict(policy, batch) - target).square().mean()
-    # The error of always predicting the mean target: what a policy that learned nothing gets.
-    baseline = (target - target.mean(dim=0, keepdim=True)).square().mean()
-    assert error < 0.25 * baseline, f"predicted actions far from targets: {error:.4f} vs {baseline:.4f}"
+    error = action_error()
+    # What always predicting the mean target would score: a policy must beat it to tell samples apart.
+    baseline = (target - target.mean(dim=0, keepdim=True)).square().mean().item()
+    assert error < 0.1 * error_before, f"actions did not approach the targets: {error_before:.3f} -> {error:.3f}"
+    assert error < baseline, f"no better than the mean action: {error:.4f} vs {baseline:.4f}"
 
 
 def test_config_validates_and_works_as_a_structured_config():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
-from test_policy_model import INSTRUCTIONS, STATS, make_batch, tiny_config
+from test_policy_model import INSTRUCTIONS, STATS, make_batch, one_thread, tiny_config  # noqa: F401
 
 from tracepolicy.policy import TracePolicy
 

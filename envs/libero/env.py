@@ -203,7 +203,13 @@ class LiberoEnv(gym.Env):
         finally:
             np.random.set_state(saved)
         self._clear_gripper_memory()
-        self._raw_obs = self._env.set_init_state(self.spec_task.init_states[k])
+        init_state = self.spec_task.init_states[k]
+        if init_state.shape != self.get_sim_state().shape:
+            raise ValueError(
+                f"init state {k} of {self.spec_task.suite} task {self.spec_task.task_id} has "
+                f"{init_state.size} values; this scene's state has {self.get_sim_state().size}"
+            )
+        self._raw_obs = self._env.set_init_state(init_state)
         self._init_state_id = k
         self._sim_error = None
         for _ in range(SETTLE_STEPS):
@@ -234,8 +240,8 @@ class LiberoEnv(gym.Env):
         """Run the actions of a chunk (stopping when the episode ends), rendering only the last
         `n_render` steps of the chunk; the final observation always carries images."""
         actions = np.asarray(actions, dtype=np.float64)
-        if actions.ndim != 2 or actions.shape[1] != ACTION_DIM:
-            raise ValueError(f"actions must be shaped (N, {ACTION_DIM}), got {actions.shape}")
+        if actions.ndim != 2 or actions.shape[1] != ACTION_DIM or len(actions) == 0:
+            raise ValueError(f"actions must be shaped (N >= 1, {ACTION_DIM}), got {actions.shape}")
         if n_render < 0:
             raise ValueError(f"n_render must be >= 0, got {n_render}")
         first_rendered = len(actions) - n_render

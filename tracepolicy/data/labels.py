@@ -324,6 +324,15 @@ def detect_stages(track: Track) -> list[Stage]:
         if all(ev[1] < k[0] or ev[0] > k[1] for k in kept):
             kept.append(ev)
     kept.sort()
+    # Back-to-back events of one body are one stage (a drawer pulled, let go, pulled again).
+    merged = []
+    for ev in kept:
+        if merged and merged[-1][2] == ev[2]:
+            last = merged[-1]
+            merged[-1] = (last[0], ev[1], ev[2], last[3] + ev[3], last[4] or ev[4])
+        else:
+            merged.append(ev)
+    kept = merged
     if not kept:
         # Nothing moved and nothing was touched: one stage on whatever moved most.
         b = int(np.argmax(speed.sum(axis=0)))

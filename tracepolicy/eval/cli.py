@@ -98,7 +98,11 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
         )
     label = cfg.get("label") or ("DP" if not meta.uses_trace else f"DP+{pname}")
     out_dir = cfg.get("out_dir") or str(
-        Path("outputs") / "eval" / run_name(checkpoint) / (pname if meta.uses_trace else "none") / settings.suite
+        Path("outputs")
+        / "eval"
+        / run_name(checkpoint)
+        / (pname if meta.uses_trace else "none")
+        / settings.suite
     )
     try:
         if cfg.get("mode", "eval") == "sweep":

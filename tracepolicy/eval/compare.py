@@ -213,7 +213,11 @@ def markdown(result: dict[str, Any]) -> str:
     for name, row in PAPER_ROWS.items():  # Avg over the suites shown, like the rows above
         shown = [row[s] for s, _ in present if s in row]
         avg = f"{sum(shown) / len(shown):.1f}" if shown else "-"
-        lines.append(f"| {name} | " + " | ".join(f"{row[s]:.1f}" if s in row else "-" for s, _ in present) + f" | {avg} |")
+        lines.append(
+            f"| {name} | "
+            + " | ".join(f"{row[s]:.1f}" if s in row else "-" for s, _ in present)
+            + f" | {avg} |"
+        )
     lines += ["", "## Per task (success % [Wilson 95% CI])", ""]
     lines += [
         "| suite | task | " + " | ".join(labels) + f" | Δ ({labels[-1]} − {labels[0]}) |",

@@ -219,7 +219,9 @@ class TaskRunner:
                 except EnvError as err:
                     # The episodes whose env crashed are recorded as simulator errors; the others
                     # of the batch never finished and run again on fresh envs.
-                    records = [self.error_record(batch[i], msg) for i, msg in sorted(err.errors.items())]
+                    records = [
+                        self.error_record(batch[i], msg) for i, msg in sorted(err.errors.items())
+                    ]
                     queue = [k for j, k in enumerate(batch) if j not in err.errors] + queue
                     envs.close(terminate=True)
                     envs = make_envs(self.s.suite, self.task_id, n, **self.env_kwargs)
@@ -288,8 +290,12 @@ class TaskRunner:
             for i in idx:
                 if active[i] and not np.isfinite(chunk[i]).all():  # never send NaN into MuJoCo
                     active[i] = False
-                    outcome[i] = {"success": False, "length": t, "sim_error": None,
-                                  "policy_error": f"non-finite actions at step {t}"}
+                    outcome[i] = {
+                        "success": False,
+                        "length": t,
+                        "sim_error": None,
+                        "policy_error": f"non-finite actions at step {t}",
+                    }
             for a, z in self._segments(t, n):
                 run_idx = [i for i in idx if active[i]]
                 if not run_idx:

@@ -42,7 +42,9 @@ def drop_points(points: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """Refill the dropped points by interpolating along the point index between kept ones."""
     idx = np.arange(len(points))
     kept = idx[keep]
-    return np.stack([np.interp(idx, kept, points[kept, d]) for d in range(2)], axis=1).astype(np.float32)
+    return np.stack([np.interp(idx, kept, points[kept, d]) for d in range(2)], axis=1).astype(
+        np.float32
+    )
 
 
 class CorruptedPlanner(Planner):
@@ -61,7 +63,9 @@ class CorruptedPlanner(Planner):
             if not 0.0 <= p < 1.0:
                 raise ValueError(f"{key} must be a probability in [0, 1), got {p}")
         if reference_size < 1:
-            raise ValueError(f"reference_size must be a positive frame size in pixels, got {reference_size}")
+            raise ValueError(
+                f"reference_size must be a positive frame size in pixels, got {reference_size}"
+            )
         self.planner = planner
         self.noise_px = float(noise_px)
         self.point_dropout = float(point_dropout)
@@ -103,7 +107,9 @@ class CorruptedPlanner(Planner):
         meta = {**trace.meta, "trace_error_px": err, "dropped_points": int((~keep).sum())}
         return replace(trace, points=pts, meta=meta)
 
-    def plan(self, image: np.ndarray, instruction: str, context: PlanContext | None = None) -> Trace:
+    def plan(
+        self, image: np.ndarray, instruction: str, context: PlanContext | None = None
+    ) -> Trace:
         return self.corrupt(self.planner.safe_plan(image, instruction, context), context)
 
     def plan_batch(self, requests: Sequence[PlanRequest]) -> list[Trace]:
@@ -119,7 +125,9 @@ KINDS = ("noise_px", "point_dropout", "trace_dropout")
 
 
 def sweep_levels(
-    noise_px: Sequence[float], point_dropout: Sequence[float] = (), trace_dropout: Sequence[float] = ()
+    noise_px: Sequence[float],
+    point_dropout: Sequence[float] = (),
+    trace_dropout: Sequence[float] = (),
 ) -> list[dict[str, float]]:
     """The clean level first, then one corruption at a time."""
     levels = [dict.fromkeys(KINDS, 0.0)]
@@ -151,7 +159,13 @@ def run_sweep(
         folder = out_dir / level_name(level)
         wrapped = CorruptedPlanner(planner, seed=seed, **level)
         summary = evaluate(
-            policy, wrapped, settings, folder, checkpoint=checkpoint, label=level_name(level), progress=progress
+            policy,
+            wrapped,
+            settings,
+            folder,
+            checkpoint=checkpoint,
+            label=level_name(level),
+            progress=progress,
         )
         errors = [e["trace_error_px"] for e in _episodes(folder) if e["trace_error_px"] is not None]
         for suite, s in summary["suites"].items():
@@ -166,7 +180,12 @@ def run_sweep(
                     "planner_failures": s["planner_failures"],
                 }
             )
-    result = {"checkpoint": checkpoint, "seed": seed, "reference_size": REFERENCE_SIZE, "rows": rows}
+    result = {
+        "checkpoint": checkpoint,
+        "seed": seed,
+        "reference_size": REFERENCE_SIZE,
+        "rows": rows,
+    }
     atomic_write_json(out_dir / "sweep.json", result)
     atomic_write_text(out_dir / "sweep.md", sweep_markdown(result))
     plot_sweep(result, out_dir / "sweep.png")
@@ -175,7 +194,11 @@ def run_sweep(
 
 def _episodes(folder: Path) -> list[dict]:
     log = folder / "episodes.jsonl"
-    return [json.loads(ln) for ln in log.read_text().splitlines() if ln.strip()] if log.exists() else []
+    return (
+        [json.loads(ln) for ln in log.read_text().splitlines() if ln.strip()]
+        if log.exists()
+        else []
+    )
 
 
 def sweep_markdown(result: dict[str, Any]) -> str:
@@ -214,13 +237,20 @@ def plot_sweep(result: dict[str, Any], path: str | Path) -> None:
     for suite in sorted({r["suite"] for r in result["rows"]}):
         rows = [r for r in result["rows"] if r["suite"] == suite]
         clean = [r for r in rows if not any(r[k] for k in KINDS)]
-        for key, marker, label in (("noise_px", "o", "gaussian noise"), ("point_dropout", "s", "point dropout")):
+        for key, marker, label in (
+            ("noise_px", "o", "gaussian noise"),
+            ("point_dropout", "s", "point dropout"),
+        ):
             rs = clean + [r for r in rows if r[key] > 0]
             x, y, err = series(rs, lambda r: r["mean_trace_error_px"] or 0.0)
             left.errorbar(x, y, yerr=err, marker=marker, capsize=3, label=f"{suite}: {label}")
-        x, y, err = series(clean + [r for r in rows if r["trace_dropout"] > 0], lambda r: r["trace_dropout"])
+        x, y, err = series(
+            clean + [r for r in rows if r["trace_dropout"] > 0], lambda r: r["trace_dropout"]
+        )
         right.errorbar(x, y, yerr=err, marker="^", capsize=3, label=suite)
-    left.set_xlabel(f"mean trace point error (px of a {result.get('reference_size', REFERENCE_SIZE)}-px frame)")
+    left.set_xlabel(
+        f"mean trace point error (px of a {result.get('reference_size', REFERENCE_SIZE)}-px frame)"
+    )
     left.set_ylabel("success % (Wilson 95% CI)")
     left.set_ylim(0, 105)
     left.legend(fontsize=7)

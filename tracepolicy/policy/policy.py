@@ -49,7 +49,7 @@ class TracePolicy(nn.Module):
                 )
                 for cam in cfg.cameras
             }
-        ).to(memory_format=torch.channels_last)
+        )
         self.trace_tokens = (
             TraceTokenEncoder(cfg.trace_points, cfg.condition_dim)
             if cfg.trace_mode == "tokens"
@@ -91,7 +91,7 @@ class TracePolicy(nn.Module):
         return next(self.parameters()).device
 
     def _camera_input(self, cam: str, batch: Mapping[str, Any], random_crop: bool) -> Tensor:
-        """uint8 (B, S, H, W, 3) -> resized, cropped, trace-drawn float (B*S, C, crop, crop), NHWC."""
+        """uint8 (B, S, H, W, 3) -> resized, cropped, trace-drawn float (B*S, C, crop, crop)."""
         cfg = self.cfg
         key = f"images.{cam}"
         images = _tensor(batch, key, self.device)
@@ -108,7 +108,7 @@ class TracePolicy(nn.Module):
             offsets = torch.randint(0, size - crop + 1, (b * s, 2), device=x.device)
         else:
             offsets = torch.full((b * s, 2), (size - crop) // 2, device=x.device)
-        # Gather crop windows (per image offsets) straight from NHWC: the result is channels_last.
+        # Gather every image's crop window in one indexing op (offsets differ per image).
         span = torch.arange(crop, device=x.device)
         rows = (offsets[:, 0:1] + span)[:, :, None]
         cols = (offsets[:, 1:2] + span)[:, None, :]
@@ -130,7 +130,8 @@ class TracePolicy(nn.Module):
                 x = torch.cat([x * 2.0 - 1.0, raster], dim=1)
         else:
             x = x * 2.0 - 1.0
-        return x.contiguous(memory_format=torch.channels_last)
+        # Plain NCHW: channels_last measured no faster here and its weights cannot go to safetensors.
+        return x.contiguous()
 
     def _trace(self, batch: Mapping[str, Any], b: int) -> tuple[Tensor, Tensor]:
         points = _tensor(batch, "trace", self.device).float()

@@ -12,10 +12,10 @@ from collections.abc import Iterator
 import numpy as np
 
 from . import skills
-from .affordances import Grasp, handle_grasp, object_grasp
+from .affordances import Grasp, handle_grasp, is_rim_object, object_grasp
 from .plan import Stage, _articulated_object, _articulation_joints, articulation_is, plan_task
 from .scene import Scene
-from .skills import CLOSE, OPEN, SkillContext
+from .skills import CLOSE, FINGERTIP_BELOW_GRIP, OPEN, SkillContext
 
 
 class ScriptedExpert:
@@ -111,35 +111,44 @@ class ScriptedExpert:
 
     # -- push an object across the table ---------------------------------------------------------
     def _push(self, stage: Stage):
+        """Push an object across the table to a region. Dishes are pushed from inside, by the wall
+        they move towards (no room is needed behind them); other things from behind."""
         scene, ctx = self.scene, self.ctx
-        goal = scene.site_pos(stage.target)[:2] if scene.has_site(stage.target) else None
-        if goal is None:
+        if scene.has_site(stage.target):
+            goal = scene.site_pos(stage.target)[:2]
+        else:
             goal = scene.world_box(scene.object_body(stage.target)).center[:2]
-        goal = goal + self.rng.uniform(-0.008, 0.008, size=2)
+        goal = goal + self.rng.uniform(-0.01, 0.01, size=2)
         box = scene.world_box(stage.object)
-        radius = max(box.half[0], box.half[1])
-        z = box.lo[2] + min(0.012, box.half[2])
+        radius = min(box.half[0], box.half[1])
+        if is_rim_object(self._category(stage.bddl_object)):
+            # Fingertips inside the dish against the wall it moves towards.
+            offset = radius - self.rng.uniform(0.022, 0.028)
+        else:
+            offset = -(radius + 0.015)  # behind the object
+        z = box.lo[2] + FINGERTIP_BELOW_GRIP + min(0.012, box.half[2])
         ctx.gripper = CLOSE
-        ctx.yaw = 0.0
+        ctx.orientation = None
         for _ in range(2):
             centre = scene.world_box(stage.object).center[:2]
-            d = goal - centre
-            dist = np.linalg.norm(d)
-            if dist < 0.015:
+            err = goal - centre
+            if np.linalg.norm(err) < 0.015:
                 break
-            d /= dist
-            behind = centre - d * (radius + 0.03)
+            d = err / np.linalg.norm(err)
+            ctx.yaw = skills.yaw_for_fingers(np.array([-d[1], d[0]]))  # thin side of the hand leads
+            start = centre + d * offset
             yield from skills.move_to(ctx, [*scene.eef_pos[:2], max(scene.eef_pos[2], z + 0.1)], tol=0.02)
-            yield from skills.move_to(ctx, [*behind, z + 0.1], tol=0.015)
-            yield from skills.move_to(ctx, [*behind, z], tol=0.008, speed=0.6)
-            for _ in range(120):  # push, steering the contact point behind the object each step
+            yield from skills.move_to(ctx, [*start, z + 0.1], tol=0.015)
+            yield from skills.move_to(ctx, [*start, z], tol=0.008, speed=0.6)
+            speed = min(ctx.speed, self.rng.uniform(0.4, 0.6))
+            for _ in range(150):  # push, steering the contact point behind the object each step
                 centre = scene.world_box(stage.object).center[:2]
                 err = goal - centre
                 if np.linalg.norm(err) < 0.012:
                     break
                 d = err / np.linalg.norm(err)
-                contact = centre - d * (radius - 0.005)
-                yield ctx.action([*(contact + d * 0.03), z], speed=min(ctx.speed, 0.5))
+                carrot = centre + d * (offset + min(0.04, np.linalg.norm(err) + 0.01))
+                yield ctx.action([*carrot, z], speed=speed)
         yield from skills.move_to(ctx, scene.eef_pos + np.array([0, 0, 0.08]), tol=0.02)
         return self._predicate_holds(stage)
 

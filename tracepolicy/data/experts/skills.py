@@ -17,6 +17,7 @@ from .affordances import Grasp
 from .scene import Scene
 
 OPEN, CLOSE = -1.0, 1.0
+FINGERTIP_BELOW_GRIP = 0.013  # the finger pads reach this far below the grip site
 POS_GAIN = 15.0  # action = clip(15 * error): reaches within ~1 cm in a few dozen steps
 ROT_GAIN = 2.0  # OSC_POSE maps a rotation action of 1 to 0.5 rad
 # The gripper pointing down with its fingers closing along world y (LIBERO's start pose).
