@@ -58,7 +58,9 @@ def lerobot_policy(cfg: PolicyConfig):
         drop_n_last_frames=cfg.horizon - cfg.n_action_steps - cfg.n_obs_steps + 1,
         input_features={
             "observation.state": PolicyFeature(FeatureType.STATE, (cfg.state_dim,)),
-            **{f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, image) for c in CAMERAS},
+            **{
+                f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, image) for c in CAMERAS
+            },
         },
         output_features={"action": PolicyFeature(FeatureType.ACTION, (cfg.action_dim,))},
         vision_backbone="resnet18",
@@ -151,7 +153,10 @@ class Runner:
             "train_s": train_s,
             "sps": batch / train_s,
             "chunk": (float(np.percentile(chunk, 50)), float(np.percentile(chunk, 95))),
-            "select": (float(np.mean(self.times["select"])), float(np.percentile(self.times["select"], 95))),
+            "select": (
+                float(np.mean(self.times["select"])),
+                float(np.percentile(self.times["select"], 95)),
+            ),
         }
 
 
@@ -243,7 +248,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
-    print(f"torch {torch.__version__}, {args.threads} threads; times are medians of interleaved calls")
+    print(
+        f"torch {torch.__version__}, {args.threads} threads; times are medians of interleaved calls"
+    )
     header = (
         f"{'model':<40} {'params':>8} {'s/step':>8} {'samp/s':>8} "
         f"{'chunk50':>8} {'chunk95':>8} {'sel/st':>7} {'sel95':>8}   (ms)"

@@ -43,9 +43,9 @@ def make_batch(cfg: PolicyConfig, b: int, seed: int = 0, size: int | None = None
     gen = torch.Generator().manual_seed(seed)
     size = size or cfg.image_size
     batch = {
-        f"images.{cam}": torch.randint(0, 256, (b, cfg.n_obs_steps, size, size, 3), generator=gen).to(
-            torch.uint8
-        )
+        f"images.{cam}": torch.randint(
+            0, 256, (b, cfg.n_obs_steps, size, size, 3), generator=gen
+        ).to(torch.uint8)
         for cam in cfg.cameras
     }
     batch["state"] = torch.rand(b, cfg.n_obs_steps, cfg.state_dim, generator=gen) * 2 - 1
@@ -73,7 +73,9 @@ def test_changing_the_trace_changes_the_action(mode):
     policy = TracePolicy(tiny_config(trace_mode=mode), STATS).eval()
     batch = make_batch(policy.cfg, 2)
     base = predict(policy, batch)
-    assert torch.equal(base, predict(policy, batch)), "sampling with a seeded generator is deterministic"
+    assert torch.equal(base, predict(policy, batch)), (
+        "sampling with a seeded generator is deterministic"
+    )
     changed = predict(policy, other_trace(batch))
     assert (changed - base).abs().max() > 1e-4
     missing = dict(batch, trace_valid=torch.zeros(2, dtype=torch.bool))
@@ -89,7 +91,9 @@ def test_trace_none_ignores_the_trace_bitwise():
     batch = make_batch(policy.cfg, 2)
     base = predict(policy, batch)
     assert torch.equal(base, predict(policy, other_trace(batch)))
-    assert torch.equal(base, predict(policy, dict(batch, trace_valid=torch.zeros(2, dtype=torch.bool))))
+    assert torch.equal(
+        base, predict(policy, dict(batch, trace_valid=torch.zeros(2, dtype=torch.bool)))
+    )
 
 
 def test_instruction_conditions_the_action_and_unknown_ones_are_named():
@@ -112,7 +116,11 @@ def test_raster_stays_aligned_with_the_cropped_image(random_crop):
     images[:, :, row, col] = 255  # one white pixel at a known place
     # Every trace point at that pixel's centre, in normalised coordinates.
     trace = torch.tensor([(col + 0.5) / 32, (row + 0.5) / 32]).expand(n, cfg.trace_points, 2)
-    batch = {"images.agentview": images, "trace": trace, "trace_valid": torch.ones(n, dtype=torch.bool)}
+    batch = {
+        "images.agentview": images,
+        "trace": trace,
+        "trace_valid": torch.ones(n, dtype=torch.bool),
+    }
     torch.manual_seed(1)
     x = policy._camera_input("agentview", batch, random_crop=random_crop)
     crop = cfg.crop_size
@@ -152,7 +160,11 @@ def test_images_of_another_size_are_resized():
 def test_tiny_batch_is_overfitted():
     torch.manual_seed(0)
     cfg = tiny_config(
-        trace_mode="tokens", crop_ratio=1.0, down_dims=[64, 128], n_groups=8, diffusion_step_embed_dim=32
+        trace_mode="tokens",
+        crop_ratio=1.0,
+        down_dims=[64, 128],
+        n_groups=8,
+        diffusion_step_embed_dim=32,
     )
     policy = TracePolicy(cfg, STATS)
     b = 4
@@ -186,7 +198,9 @@ def test_tiny_batch_is_overfitted():
     error = action_error()
     # What always predicting the mean target would score: a policy must beat it to tell samples apart.
     baseline = (target - target.mean(dim=0, keepdim=True)).square().mean().item()
-    assert error < 0.1 * error_before, f"actions did not approach the targets: {error_before:.3f} -> {error:.3f}"
+    assert error < 0.1 * error_before, (
+        f"actions did not approach the targets: {error_before:.3f} -> {error:.3f}"
+    )
     assert error < baseline, f"no better than the mean action: {error:.4f} vs {baseline:.4f}"
 
 

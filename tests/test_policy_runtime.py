@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from safetensors.torch import load_file, save_file
 from test_policy_model import INSTRUCTIONS, STATS, make_batch, one_thread, tiny_config  # noqa: F401
@@ -13,7 +14,10 @@ from tracepolicy.policy import TracePolicy
 def env_obs(cfg, step: int) -> dict:
     rng = np.random.default_rng(step)
     return {
-        "images": {c: rng.integers(0, 256, (cfg.image_size, cfg.image_size, 3), np.uint8) for c in cfg.cameras},
+        "images": {
+            c: rng.integers(0, 256, (cfg.image_size, cfg.image_size, 3), np.uint8)
+            for c in cfg.cameras
+        },
         "state": rng.uniform(-1, 1, cfg.state_dim).astype(np.float32),
         "instruction": INSTRUCTIONS[1],
     }
@@ -87,3 +91,30 @@ def test_weights_and_stats_round_trip_through_safetensors(tmp_path):
     loaded.normalizer.set_stats(wide)
     c = loaded.predict_action_chunk(batch, generator=torch.Generator().manual_seed(1))
     torch.testing.assert_close(c, a * 10.0, rtol=1e-5, atol=1e-5)
+
+
+def test_traced_sampling_matches_eager_sampling_and_follows_weight_updates():
+    torch.manual_seed(0)
+    policy = TracePolicy(tiny_config(trace_mode="overlay"), STATS).eval()
+    batch = make_batch(policy.cfg, 1)
+
+    def chunk(traced: bool) -> torch.Tensor:
+        policy.trace_for_inference = traced
+        return policy.predict_action_chunk(batch, generator=torch.Generator().manual_seed(3))
+
+    torch.testing.assert_close(chunk(True), chunk(False), rtol=0, atol=1e-5)
+    with torch.no_grad():
+        for p in policy.unet.parameters():
+            p.mul_(1.1)
+    torch.testing.assert_close(chunk(True), chunk(False), rtol=0, atol=1e-5)
+
+
+def test_sentence_language_without_an_encoder_says_what_to_install():
+    try:
+        import sentence_transformers  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("a sentence encoder is installed")
+    with pytest.raises(ImportError, match="sentence-transformers"):
+        TracePolicy(tiny_config(language="sentence"), STATS)

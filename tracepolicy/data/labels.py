@@ -324,10 +324,11 @@ def detect_stages(track: Track) -> list[Stage]:
         if all(ev[1] < k[0] or ev[0] > k[1] for k in kept):
             kept.append(ev)
     kept.sort()
-    # Back-to-back events of one body are one stage (a drawer pulled, let go, pulled again).
+    # Close events of one body are one stage (a drawer pulled, let go, pulled again at once); a
+    # later bump of the same body while reaching for the next object stays apart.
     merged = []
     for ev in kept:
-        if merged and merged[-1][2] == ev[2]:
+        if merged and merged[-1][2] == ev[2] and ev[0] - merged[-1][1] <= 2 * MOTION_GAP_STEPS:
             last = merged[-1]
             merged[-1] = (last[0], ev[1], ev[2], last[3] + ev[3], last[4] or ev[4])
         else:

@@ -109,14 +109,19 @@ def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
         atomic_write_json(path, run)
         return
     old = read_json(path)
-    strip = lambda r: {  # noqa: E731
-        **r,
-        "settings": {k: v for k, v in r["settings"].items() if k not in _RESUME_FREE},
-        "extra": {},
-    }
-    a, b = strip(old), strip(json.loads(json.dumps(run)))
+
+    def comparable(r: dict[str, Any]) -> dict[str, Any]:
+        settings = {k: v for k, v in r["settings"].items() if k not in _RESUME_FREE}
+        return {**r, "settings": settings, "extra": {}, "label": None}
+
+    a, b = comparable(old), comparable(json.loads(json.dumps(run)))
     if a != b:
         diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+        diff += sorted(
+            f"settings.{k}"
+            for k in set(a["settings"]) | set(b["settings"])
+            if a["settings"].get(k) != b["settings"].get(k)
+        )
         raise ValueError(
             f"{path}: this output directory holds a different evaluation (differs in {diff}); "
             f"use a new out_dir or delete it to start over"

@@ -241,13 +241,16 @@ def plot_sweep(result: dict[str, Any], path: str | Path) -> None:
             ("noise_px", "o", "gaussian noise"),
             ("point_dropout", "s", "point dropout"),
         ):
-            rs = clean + [r for r in rows if r[key] > 0]
+            corrupted = [r for r in rows if r[key] > 0]
+            if not corrupted:
+                continue
+            rs = clean + corrupted
             x, y, err = series(rs, lambda r: r["mean_trace_error_px"] or 0.0)
             left.errorbar(x, y, yerr=err, marker=marker, capsize=3, label=f"{suite}: {label}")
-        x, y, err = series(
-            clean + [r for r in rows if r["trace_dropout"] > 0], lambda r: r["trace_dropout"]
-        )
-        right.errorbar(x, y, yerr=err, marker="^", capsize=3, label=suite)
+        dropped = [r for r in rows if r["trace_dropout"] > 0]
+        if dropped:
+            x, y, err = series(clean + dropped, lambda r: r["trace_dropout"])
+            right.errorbar(x, y, yerr=err, marker="^", capsize=3, label=suite)
     left.set_xlabel(
         f"mean trace point error (px of a {result.get('reference_size', REFERENCE_SIZE)}-px frame)"
     )

@@ -142,7 +142,9 @@ class PolicyConfig:
                 f"<= horizon - n_obs_steps + 1 = {self.horizon - self.n_obs_steps + 1}",
             )
         if not self.down_dims or self.horizon % (2 ** (len(self.down_dims) - 1)) != 0:
-            fail("horizon", self.horizon, f"a multiple of 2**(len(down_dims)-1) for {self.down_dims}")
+            fail(
+                "horizon", self.horizon, f"a multiple of 2**(len(down_dims)-1) for {self.down_dims}"
+            )
         if any(d % self.n_groups for d in self.down_dims):
             fail("down_dims", self.down_dims, f"multiples of n_groups={self.n_groups}")
         if self.kernel_size % 2 != 1:
@@ -192,11 +194,15 @@ class PolicyConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"PolicyConfig: unknown keys {unknown}; known keys are {sorted(known)}")
+            raise ValueError(
+                f"PolicyConfig: unknown keys {unknown}; known keys are {sorted(known)}"
+            )
         return cls(**data)
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> PolicyConfig:
         if name not in PRESET_POLICY_DIMS:
-            raise ValueError(f"unknown policy preset {name!r}; expected one of {list(PRESET_POLICY_DIMS)}")
+            raise ValueError(
+                f"unknown policy preset {name!r}; expected one of {list(PRESET_POLICY_DIMS)}"
+            )
         return cls(**{**PRESET_POLICY_DIMS[name], **overrides})

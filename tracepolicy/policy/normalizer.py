@@ -29,7 +29,9 @@ class MinMaxNormalizer(nn.Module):
     def set_stats(self, stats: Mapping[str, Any]) -> None:
         for key, dim in self.dims.items():
             if key not in stats:
-                raise KeyError(f"normalisation stats: missing key {key!r}; expected {list(self.dims)}")
+                raise KeyError(
+                    f"normalisation stats: missing key {key!r}; expected {list(self.dims)}"
+                )
             for bound in ("min", "max"):
                 if bound not in stats[key]:
                     raise KeyError(f"normalisation stats[{key!r}]: missing {bound!r}")
@@ -45,7 +47,8 @@ class MinMaxNormalizer(nn.Module):
 
     def stats(self) -> dict[str, dict[str, list[float]]]:
         return {
-            key: {b: getattr(self, f"{key}_{b}").tolist() for b in ("min", "max")} for key in self.dims
+            key: {b: getattr(self, f"{key}_{b}").tolist() for b in ("min", "max")}
+            for key in self.dims
         }
 
     def _bounds(self, key: str) -> tuple[Tensor, Tensor]:

@@ -7,6 +7,7 @@ Batch keys (ARCHITECTURE.md): `images.{camera}` uint8 (B, n_obs, H, W, 3), `stat
 
 from __future__ import annotations
 
+import warnings
 from collections import deque
 from collections.abc import Mapping
 from typing import Any
@@ -36,7 +37,9 @@ class TracePolicy(nn.Module):
     def __init__(self, cfg: PolicyConfig, stats: Mapping[str, Any] | None = None):
         super().__init__()
         self.cfg = cfg
-        self.normalizer = MinMaxNormalizer({"action": cfg.action_dim, "state": cfg.state_dim}, stats)
+        self.normalizer = MinMaxNormalizer(
+            {"action": cfg.action_dim, "state": cfg.state_dim}, stats
+        )
         self.encoders = nn.ModuleDict(
             {
                 cam: ImageEncoder(
@@ -83,6 +86,11 @@ class TracePolicy(nn.Module):
         self.train_scheduler = DDPMScheduler(**scheduler_kwargs)
         self.sample_scheduler = DDIMScheduler(**scheduler_kwargs)
         self.inference_count = 0  # chunks predicted since construction (tests, logging)
+        # Sampling runs the UNet num_inference_steps times at batch 1, where per-op Python overhead
+        # dominates: a TorchScript trace of the same modules (sharing their parameters, so later
+        # weight updates are seen) cuts it. Set False to sample eagerly.
+        self.trace_for_inference = True
+        self._traced: dict[tuple, Any] = {}
         self.reset()
 
     # ----- observation encoding -----
@@ -156,7 +164,9 @@ class TracePolicy(nn.Module):
         b = state.shape[0]
         per_step = [self.normalizer.normalize("state", state)]
         for cam, encoder in self.encoders.items():
-            per_step.append(encoder(self._camera_input(cam, batch, random_crop)).reshape(b, -1, encoder.out.out_features))
+            images = self._camera_input(cam, batch, random_crop)
+            features = self._inference_module(f"encoder.{cam}", encoder, images)(images)
+            per_step.append(features.reshape(b, cfg.n_obs_steps, -1))
         parts = [torch.cat(per_step, dim=-1).flatten(1)]
         if self.trace_tokens is not None:
             parts.append(self.trace_tokens(*self._trace(batch, b)))
@@ -201,14 +211,36 @@ class TracePolicy(nn.Module):
         )
         scheduler = self.sample_scheduler
         scheduler.set_timesteps(cfg.num_inference_steps, device=self.device)
+        denoise = self._inference_module(
+            "unet", _Denoiser(self.unet), sample, scheduler.timesteps[0].expand(b), global_film
+        )
         for t in scheduler.timesteps:
-            steps = t.expand(b)
-            prediction = self.unet(sample, steps, global_film=global_film)
+            prediction = denoise(sample, t.expand(b), global_film)
             sample = scheduler.step(prediction, t, sample, generator=generator).prev_sample
         self.inference_count += 1
         start = cfg.n_obs_steps - 1
         chunk = sample[:, start : start + cfg.n_action_steps]
         return self.normalizer.unnormalize("action", chunk)
+
+    def _inference_module(self, name: str, module: nn.Module, *example: Tensor):
+        """`module`, or under inference_mode its cached trace for these input shapes."""
+        if not (self.trace_for_inference and torch.is_inference_mode_enabled()):
+            return module
+        key = (name, *((x.shape, x.dtype, x.device) for x in example))
+        if key not in self._traced:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # TracerWarnings about shape-dependent branches
+                self._traced[key] = torch.jit.trace(module, example, check_trace=False)
+        return self._traced[key]
+
+    def _apply(self, fn, recurse=True):
+        self._traced = {}  # .to() / .float() may replace parameters: traces would hold the old ones
+        return super()._apply(fn, recurse)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_traced"] = {}  # deepcopy / pickle: traces belong to the original's parameters
+        return state
 
     def reset(self) -> None:
         """Forget the observation history and the queued actions (call at every episode start)."""
@@ -244,6 +276,17 @@ class TracePolicy(nn.Module):
         return self._actions.popleft()
 
 
+class _Denoiser(nn.Module):
+    """The UNet's sampling call with positional arguments (what torch.jit.trace takes)."""
+
+    def __init__(self, unet: ConditionalUnet1d):
+        super().__init__()
+        self.unet = unet
+
+    def forward(self, sample: Tensor, steps: Tensor, global_film: Tensor) -> Tensor:
+        return self.unet(sample, steps, global_film=global_film)
+
+
 def _tensor(batch: Mapping[str, Any], key: str, device: torch.device) -> Tensor:
     if key not in batch:
         raise KeyError(f"batch[{key!r}]: missing (batch keys: {sorted(batch)})")
@@ -257,7 +300,9 @@ def _trace_arrays(trace: Any, n_points: int) -> tuple[np.ndarray, bool]:
     valid = bool(getattr(trace, "valid", True))
     points = np.asarray(getattr(trace, "points", trace), dtype=np.float32)
     if points.shape != (n_points, 2):
-        raise ValueError(f"trace: expected normalised ({n_points}, 2) points, got shape {points.shape}")
+        raise ValueError(
+            f"trace: expected normalised ({n_points}, 2) points, got shape {points.shape}"
+        )
     if not np.isfinite(points).all():
         valid = False
     return np.nan_to_num(points), valid

@@ -95,4 +95,6 @@ def normalised_to_crop_pixels(points: Tensor, image_size: int, offsets_xy: Tenso
 
 def resize_images(images: Tensor, size: int) -> Tensor:
     """(N, C, H, W) float -> (N, C, size, size), antialiased bilinear."""
-    return F.interpolate(images, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+    return F.interpolate(
+        images, size=(size, size), mode="bilinear", antialias=True, align_corners=False
+    )

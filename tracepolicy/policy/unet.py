@@ -36,7 +36,12 @@ class Conv1d(nn.Conv1d):
     """
 
     def forward(self, x: Tensor) -> Tensor:
-        if torch.is_grad_enabled() or x.shape[0] >= 16 or x.device.type != "cpu" or self.stride != (1,):
+        if (
+            torch.is_grad_enabled()
+            or x.shape[0] >= 16
+            or x.device.type != "cpu"
+            or self.stride != (1,)
+        ):
             return super().forward(x)
         (k,), (pad,) = self.kernel_size, self.padding
         b, _, t = x.shape
@@ -85,7 +90,7 @@ class FiLMResBlock(nn.Module):
     def forward(self, x: Tensor, film: Tensor) -> Tensor:
         out = self.conv1(x)
         film = film.unsqueeze(-1)
-        if self.film_scale:
+        if self.film_scale:  # noqa: SIM108
             out = film[:, : self.c_out] * out + film[:, self.c_out :]
         else:
             out = out + film

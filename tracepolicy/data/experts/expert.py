@@ -121,12 +121,10 @@ class ScriptedExpert:
         goal = goal + self.rng.uniform(-0.01, 0.01, size=2)
         box = scene.world_box(stage.object)
         radius = min(box.half[0], box.half[1])
-        if is_rim_object(self._category(stage.bddl_object)):
-            # Fingertips inside the dish against the wall it moves towards.
-            offset = radius - self.rng.uniform(0.022, 0.028)
-        else:
-            offset = -(radius + 0.015)  # behind the object
-        z = box.lo[2] + FINGERTIP_BELOW_GRIP + min(0.012, box.half[2])
+        offset = -(radius + 0.012)  # behind the object
+        # Dishes flare outwards: push their rim's top edge, lower the finger wedges under it.
+        lift = 2 * box.half[2] - 0.005 if is_rim_object(self._category(stage.bddl_object)) else 0.012
+        z = box.lo[2] + FINGERTIP_BELOW_GRIP + min(lift, 2 * box.half[2] - 0.004)
         ctx.gripper = CLOSE
         ctx.orientation = None
         for _ in range(2):
