@@ -32,7 +32,9 @@ def _obs(cfg, seed=0):
     g = torch.Generator().manual_seed(seed)
     b = 2
     obs = {
-        f"images.{c}": torch.randint(0, 255, (b, cfg.n_obs_steps, 48, 48, 3), generator=g, dtype=torch.uint8)
+        f"images.{c}": torch.randint(
+            0, 255, (b, cfg.n_obs_steps, 48, 48, 3), generator=g, dtype=torch.uint8
+        )
         for c in cfg.cameras
     }
     obs["state"] = torch.rand(b, cfg.n_obs_steps, 8, generator=g)
@@ -57,7 +59,15 @@ def _trained_with_ema():
 def test_save_load_gives_ema_parameters_and_identical_actions(tmp_path):
     policy, ema, opt = _trained_with_ema()
     meta = {"train": {"seed": 0}, "env": {"suite": "libero_goal", "episode_limit": 300}}
-    path = save_checkpoint(tmp_path, 7, policy, meta, STATS, ema=ema, training_state={"optimizer": opt.state_dict(), "step": 7})
+    path = save_checkpoint(
+        tmp_path,
+        7,
+        policy,
+        meta,
+        STATS,
+        ema=ema,
+        training_state={"optimizer": opt.state_dict(), "step": 7},
+    )
     assert path == tmp_path / "checkpoints" / "000007"
     reference = _policy()
     reference.load_state_dict(policy.state_dict())
@@ -81,12 +91,26 @@ def test_save_load_gives_ema_parameters_and_identical_actions(tmp_path):
 
 def test_checkpoint_describes_itself_and_keeps_training_state(tmp_path):
     policy, ema, opt = _trained_with_ema()
-    meta = {"train": {"lr": 1e-4}, "env": {"suite": "libero_goal", "tasks": [0], "episode_limit": 300}}
-    save_checkpoint(tmp_path, 2, policy, meta, STATS, ema=ema, training_state={"optimizer": opt.state_dict(), "step": 2})
+    meta = {
+        "train": {"lr": 1e-4},
+        "env": {"suite": "libero_goal", "tasks": [0], "episode_limit": 300},
+    }
+    save_checkpoint(
+        tmp_path,
+        2,
+        policy,
+        meta,
+        STATS,
+        ema=ema,
+        training_state={"optimizer": opt.state_dict(), "step": 2},
+    )
     ckpt = load_checkpoint(tmp_path / "checkpoints" / "last")
     assert ckpt.config["step"] == 2 and ckpt.config["image_convention"] == "upright"
     assert ckpt.config["cameras"] == ["agentview", "robot0_eye_in_hand"]
-    assert ckpt.config["env"]["episode_limit"] == 300 and ckpt.config["policy"]["trace_mode"] == "tokens"
+    assert (
+        ckpt.config["env"]["episode_limit"] == 300
+        and ckpt.config["policy"]["trace_mode"] == "tokens"
+    )
     assert json.loads((ckpt.path / "stats.json").read_text()) == STATS
     raw, state = load_training_state(ckpt.path)
     for name, value in policy.state_dict().items():

@@ -66,7 +66,10 @@ def test_raw_upstream_files_become_upright_and_are_resized(files, dataset, tmp_p
     small = DemoDataset(files, image_size=32, requery_every=15, progress=False)
     assert small.images["agentview"].shape == (len(dataset), 32, 32, 3)
     # The orientation marker (top-left red block) survives the resize where it was.
-    assert small.images["agentview"][0, 2, 2, 0] == 200 and small.images["agentview"][0, 29, 29, 0] == 40
+    assert (
+        small.images["agentview"][0, 2, 2, 0] == 200
+        and small.images["agentview"][0, 29, 29, 0] == 40
+    )
 
 
 def test_trace_comes_from_the_configured_schedule(files, dataset):
@@ -103,7 +106,9 @@ def test_sampler_is_stateless_and_ranks_split_the_global_batch():
     one = BatchIndexSampler(100, 8, seed=3)
     ranks = [BatchIndexSampler(100, 4, seed=3, rank=r, world_size=2) for r in (0, 1)]
     for step in (0, 11, 12, 40):
-        np.testing.assert_array_equal(np.concatenate([s.indices(step) for s in ranks]), one.indices(step))
+        np.testing.assert_array_equal(
+            np.concatenate([s.indices(step) for s in ranks]), one.indices(step)
+        )
     epoch = np.concatenate([one.indices(s) for s in range(12)])
     assert len(set(epoch.tolist())) == 96  # one epoch draws without replacement
     np.testing.assert_array_equal(BatchIndexSampler(100, 8, seed=3).indices(11), one.indices(11))
@@ -121,7 +126,9 @@ def test_corrupt_file_missing_key_and_missing_sidecar_are_clear(files, tmp_path)
     with pytest.raises(DemoFileError, match="demo_0/obs has no 'ee_pos'"):
         DemoDataset([copy], image_size=64, progress=False)
     unlabelled = _no_sidecar(files[1], tmp_path)
-    with pytest.raises(FileNotFoundError, match="trace sidecar not found.*python -m tracepolicy.data label"):
+    with pytest.raises(
+        FileNotFoundError, match="trace sidecar not found.*python -m tracepolicy.data label"
+    ):
         DemoDataset([unlabelled], image_size=64, progress=False)
     without = DemoDataset([unlabelled], image_size=64, require_traces=False, progress=False)
     assert not without.trace_valid.any()

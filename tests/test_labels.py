@@ -317,14 +317,17 @@ def test_schedule_and_stage_helpers():
 
 
 def test_arc_length_check_fails_on_a_wrongly_sampled_trace():
-    path = np.stack([np.linspace(10, 100, 40), 20 + 0.01 * np.linspace(10, 100, 40) ** 2], axis=1)
+    # An object that accelerates: its recorded positions bunch up at the start of the path.
+    u = np.linspace(0, 1, 40) ** 2
+    path = np.stack([10 + 90 * u, 20 + 60 * u**2], axis=1)
     good = normalize(make_trace(path), RES)
     assert check_arc_length(path, good, RES)[0]
-    index_sampled = normalize(path[np.linspace(0, 39, 8).round().astype(int)] ** [1, 1], RES)
-    bad = good.copy()
-    bad[[2, 3]] = bad[[3, 2]]
-    assert not check_arc_length(path, bad, RES)[0]
-    assert check_arc_length(path, index_sampled, RES)[0] is not None
+    # Sampling by step index instead of arc length puts the points far from equal spacing.
+    by_index = normalize(path[np.linspace(0, 39, 8).round().astype(int)], RES)
+    assert not check_arc_length(path, by_index, RES)[0]
+    swapped = good.copy()
+    swapped[[2, 3]] = swapped[[3, 2]]
+    assert not check_arc_length(path, swapped, RES)[0]
 
 
 def test_contact_sheet_draws_each_first_frame_with_its_trace(scene, tmp_path):

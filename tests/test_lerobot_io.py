@@ -15,7 +15,9 @@ from tracepolicy.training.lerobot_io import LeRobotLiberoDataset, export_lerobot
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     root = tmp_path_factory.mktemp("demos")
-    files = write_tiny_suite(root, tasks=(0, 1), demos_per_task=2, lengths=(12, 17), size=32, convention="raw")
+    files = write_tiny_suite(
+        root, tasks=(0, 1), demos_per_task=2, lengths=(12, 17), size=32, convention="raw"
+    )
     out = export_lerobot(files, "local/tiny_libero", root / "lerobot", fps=10, progress=False)
     return files, out
 
@@ -27,10 +29,14 @@ def test_export_writes_rot180_images_and_reads_back_upright(exported):
     raw = LeRobotDataset("local/tiny_libero", root=root)
     assert raw.num_episodes == 4 and raw.fps == 10
     ours = DemoDataset(files, image_size=32, requery_every=15, progress=False)
-    lr = LeRobotLiberoDataset("local/tiny_libero", root=root, image_size=32, requery_every=15, progress=False)
+    lr = LeRobotLiberoDataset(
+        "local/tiny_libero", root=root, image_size=32, requery_every=15, progress=False
+    )
     assert len(lr) == len(ours) == 2 * (12 + 17)
     # lerobot holds the raw render rotated by 180 degrees, i.e. the upright frame mirrored left-right.
-    stored = (raw[0]["observation.images.image"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    stored = (
+        (raw[0]["observation.images.image"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    )
     np.testing.assert_array_equal(stored, ours.images["agentview"][0][:, ::-1])
     idx = np.arange(len(ours))
     a, b = ours.get_batch(idx), lr.get_batch(idx)
@@ -46,15 +52,25 @@ def test_episodes_are_filtered_by_the_suite_instructions(exported):
     files, root = exported
     ours = DemoDataset(files[1:], image_size=32, progress=False)
     lr = LeRobotLiberoDataset(
-        "local/tiny_libero", root=root, instructions=ours.instructions, image_size=32, progress=False
+        "local/tiny_libero",
+        root=root,
+        instructions=ours.instructions,
+        image_size=32,
+        progress=False,
     )
     assert lr.num_episodes == 2 and lr.instructions == ours.instructions
-    np.testing.assert_array_equal(lr.get_batch([0, 5])["action"].numpy(), ours.get_batch([0, 5])["action"].numpy())
+    np.testing.assert_array_equal(
+        lr.get_batch([0, 5])["action"].numpy(), ours.get_batch([0, 5])["action"].numpy()
+    )
     with pytest.raises(ValueError, match="no episode has a task"):
-        LeRobotLiberoDataset("local/tiny_libero", root=root, instructions=["fly to the moon"], progress=False)
+        LeRobotLiberoDataset(
+            "local/tiny_libero", root=root, instructions=["fly to the moon"], progress=False
+        )
 
 
 def test_missing_trace_sidecar_is_a_clear_error(exported, tmp_path):
     _, root = exported
     with pytest.raises(FileNotFoundError, match="trace sidecar not found"):
-        LeRobotLiberoDataset("local/tiny_libero", root=root, traces_path=tmp_path / "none.hdf5", progress=False)
+        LeRobotLiberoDataset(
+            "local/tiny_libero", root=root, traces_path=tmp_path / "none.hdf5", progress=False
+        )

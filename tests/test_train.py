@@ -35,7 +35,12 @@ def demo_root(tmp_path_factory):
 
 def _smoke(root, *overrides):
     return _compose(
-        "preset=smoke", f"data.root={root}", "data.generate=false", "suite.tasks=[0,1]", "progress=false", *overrides
+        "preset=smoke",
+        f"data.root={root}",
+        "data.generate=false",
+        "suite.tasks=[0,1]",
+        "progress=false",
+        *overrides,
     )
 
 
@@ -55,11 +60,18 @@ def test_every_trace_mode_composes_into_the_policy(trace):
     assert (cfg.trace.augmentation.noise_px > 0) == (trace != "none")
 
 
-@pytest.mark.parametrize(("preset", "dims", "size"), [("smoke", [16, 32], 32), ("cpu", [64, 128, 256], 64), ("paper", [256, 512, 1024], 128)])
+@pytest.mark.parametrize(
+    ("preset", "dims", "size"),
+    [("smoke", [16, 32], 32), ("cpu", [64, 128, 256], 64), ("paper", [256, 512, 1024], 128)],
+)
 def test_presets_set_the_model_size(preset, dims, size):
     cfg = _compose(f"preset={preset}")
     check_config(cfg)
-    assert cfg.preset_name == preset and list(cfg.policy.down_dims) == dims and cfg.policy.image_size == size
+    assert (
+        cfg.preset_name == preset
+        and list(cfg.policy.down_dims) == dims
+        and cfg.policy.image_size == size
+    )
 
 
 def test_preset_files_mirror_the_policy_presets():
@@ -102,7 +114,11 @@ def test_smoke_run_writes_a_run_folder_and_evaluable_checkpoints(demo_root, tmp_
     env = ckpt.config["env"]
     assert env["suite"] == "libero_goal" and env["tasks"] == [0, 1] and env["episode_limit"] == 300
     assert env["trace_schedule"] == {"requery_every": None, "label": "trace_once"}
-    assert env["data_resolution"] == [64, 64] and env["resolution"] == 32 and env["render_profile"] == "fast"
+    assert (
+        env["data_resolution"] == [64, 64]
+        and env["resolution"] == 32
+        and env["render_profile"] == "fast"
+    )
     assert len(ckpt.policy.cfg.instructions) == 2
     assert OmegaConf.load(tmp_path / "run" / "config.yaml").policy.trace_mode == "tokens"
     lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
@@ -123,7 +139,9 @@ def test_resume_continues_bitwise(demo_root, tmp_path):
         assert a.keys() == b.keys()
         for k in a:
             assert torch.equal(a[k], b[k]), (rel, k)
-    logs = [(tmp_path / d / "metrics.jsonl").read_text().splitlines() for d in ("straight", "resumed")]
+    logs = [
+        (tmp_path / d / "metrics.jsonl").read_text().splitlines() for d in ("straight", "resumed")
+    ]
     straight, resumed = ([json.loads(x)["loss"] for x in lines] for lines in logs)
     assert len(straight) == 6 and straight == resumed
 
@@ -133,7 +151,10 @@ def test_non_finite_loss_stops_with_a_clear_message():
     from tracepolicy.training.loop import LossModule
 
     cfg = PolicyConfig.preset("smoke", language="none", trace_mode="none")
-    stats = {"action": {"min": [-1] * 7, "max": [1] * 7}, "state": {"min": [-1] * 8, "max": [1] * 8}}
+    stats = {
+        "action": {"min": [-1] * 7, "max": [1] * 7},
+        "state": {"min": [-1] * 8, "max": [1] * 8},
+    }
     policy = TracePolicy(cfg, stats)
     with torch.no_grad():
         next(policy.unet.parameters()).fill_(float("nan"))
@@ -148,7 +169,10 @@ def test_non_finite_loss_stops_with_a_clear_message():
     before = [p.clone() for p in policy.parameters()]
     with pytest.raises(NonFiniteLossError, match="non-finite training loss at step 7"):
         train_step(LossModule(policy), batch, opt, sched, 1.0, step=7)
-    assert all(torch.equal(a, b) or torch.isnan(a).any() for a, b in zip(before, policy.parameters(), strict=True))
+    assert all(
+        torch.equal(a, b) or torch.isnan(a).any()
+        for a, b in zip(before, policy.parameters(), strict=True)
+    )
 
 
 @pytest.mark.slow
@@ -172,7 +196,9 @@ def test_one_demo_is_overfitted(tmp_path):
         "trace=none",
     )
     train(cfg, tmp_path / "run")
-    losses = [json.loads(x)["loss"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    losses = [
+        json.loads(x)["loss"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    ]
     assert np.mean(losses[-20:]) < 0.35 * np.mean(losses[:20])
 
     from tracepolicy.policy import TracePolicy

@@ -32,7 +32,13 @@ class StateToAction(nn.Module):
 def _run(files, rank, world, port, out):
     torch.set_num_threads(1)
     if world > 1:
-        os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), WORLD_SIZE=str(world), RANK=str(rank), LOCAL_RANK=str(rank))
+        os.environ.update(
+            MASTER_ADDR="127.0.0.1",
+            MASTER_PORT=str(port),
+            WORLD_SIZE=str(world),
+            RANK=str(rank),
+            LOCAL_RANK=str(rank),
+        )
         rank, world, _ = init_distributed()
     dataset = DemoDataset(files, image_size=32, require_traces=False, progress=False)
     policy = StateToAction()
@@ -41,7 +47,9 @@ def _run(files, rank, world, port, out):
         model = nn.parallel.DistributedDataParallel(model)
     opt = torch.optim.AdamW(policy.parameters(), lr=1e-2)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 1.0)
-    sampler = BatchIndexSampler(len(dataset), PER_RANK * (2 // world), seed=1, rank=rank, world_size=world)
+    sampler = BatchIndexSampler(
+        len(dataset), PER_RANK * (2 // world), seed=1, rank=rank, world_size=world
+    )
     for step in range(STEPS):
         train_step(model, dataset.get_batch(sampler.indices(step)), opt, sched, 1.0, step)
     if rank == 0:

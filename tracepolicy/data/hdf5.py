@@ -33,7 +33,7 @@ IMAGE_OBS_KEYS = ("agentview_rgb", "eye_in_hand_rgb")
 ATTR_CONVENTION = "tracepolicy_image_convention"
 ATTR_STAGES = "tracepolicy_stages"
 # JSON-encoded attributes, decoded on read.
-JSON_ATTRS = ("env_args", "problem_info", "tracepolicy_cameras", ATTR_STAGES)
+JSON_ATTRS = ("env_args", "problem_info", "tracepolicy_cameras", "tracepolicy_resolution", ATTR_STAGES)
 
 
 class DemoFileError(ValueError):

@@ -17,7 +17,9 @@ from tracepolicy.traces import resample_arc_length
 @dataclass
 class TraceAugmentation:
     noise_px: float = 0.0  # std of gaussian point noise, in pixels of the policy frame
-    point_dropout: float = 0.0  # probability that each interior point is dropped (then re-resampled)
+    point_dropout: float = (
+        0.0  # probability that each interior point is dropped (then re-resampled)
+    )
     missing_prob: float = 0.0  # probability that the whole trace is missing (trace_valid = False)
 
     def __post_init__(self) -> None:
@@ -26,7 +28,9 @@ class TraceAugmentation:
         for key in ("point_dropout", "missing_prob"):
             value = getattr(self, key)
             if not 0.0 <= value <= 1.0:
-                raise ValueError(f"TraceAugmentation.{key}={value!r}: expected a probability in [0, 1]")
+                raise ValueError(
+                    f"TraceAugmentation.{key}={value!r}: expected a probability in [0, 1]"
+                )
 
     @property
     def active(self) -> bool:

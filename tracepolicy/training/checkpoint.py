@@ -67,7 +67,9 @@ def rng_state() -> dict[str, Any]:
 def set_rng_state(state: dict[str, Any]) -> None:
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
-    np.random.set_state(("MT19937", state["numpy"]["keys"].numpy().astype(np.uint32), state["numpy"]["pos"]))
+    np.random.set_state(
+        ("MT19937", state["numpy"]["keys"].numpy().astype(np.uint32), state["numpy"]["pos"])
+    )
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -163,7 +165,9 @@ def read_checkpoint_config(path: str | os.PathLike) -> dict[str, Any]:
     ckpt = resolve_checkpoint(path)
     config = json.loads((ckpt / "config.json").read_text())
     if config.get("format") != FORMAT:
-        raise ValueError(f"{ckpt / 'config.json'}: 'format' is {config.get('format')!r}; expected {FORMAT!r}")
+        raise ValueError(
+            f"{ckpt / 'config.json'}: 'format' is {config.get('format')!r}; expected {FORMAT!r}"
+        )
     if config.get("format_version", 0) > FORMAT_VERSION:
         raise ValueError(
             f"{ckpt / 'config.json'}: format_version {config['format_version']} is newer than this "
@@ -198,5 +202,9 @@ def load_training_state(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor
     ckpt = resolve_checkpoint(path)
     folder = ckpt / "training_state"
     if not (folder / "state.pt").is_file():
-        raise FileNotFoundError(f"{folder}: no training state (this checkpoint can evaluate, not resume)")
-    return load_file(str(folder / "model.safetensors")), torch.load(folder / "state.pt", weights_only=True)
+        raise FileNotFoundError(
+            f"{folder}: no training state (this checkpoint can evaluate, not resume)"
+        )
+    return load_file(str(folder / "model.safetensors")), torch.load(
+        folder / "state.pt", weights_only=True
+    )

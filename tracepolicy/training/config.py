@@ -51,6 +51,7 @@ class DataConfig:
     generate: bool = True  # generate + label missing demo files (real simulator)
     render_resolution: int = 128  # resolution of generated demos (the policy resizes)
     render_profile: str = "libero"
+    generate_workers: int = 1  # simulator processes for generation
     # LeRobot source: repo id, local root, and the trace sidecar keyed by episode and frame.
     lerobot_repo_id: str = "lerobot/libero"
     lerobot_root: str | None = None
@@ -98,7 +99,9 @@ class TrainConfig:
     preset_name: str = "custom"
     batch_size: int = 64  # per process
     steps: int = 100_000  # the schedule's length
-    stop_after: int | None = None  # end this invocation at this step (time-boxed jobs); resume=true goes on
+    stop_after: int | None = (
+        None  # end this invocation at this step (time-boxed jobs); resume=true goes on
+    )
     seed: int = 0
     log_every: int = 100
     save_every: int = 10_000

@@ -68,7 +68,9 @@ class SampleLayout:
     n_obs_steps: int = 2
     horizon: int = 16
 
-    def windows(self, t: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def windows(
+        self, t: np.ndarray, length: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Episode-relative obs and action indices (clamped) and the action pad mask for steps ``t``."""
         t = np.asarray(t)[:, None]
         length = np.asarray(length)[:, None]
@@ -98,7 +100,9 @@ class DemoDataset:
             raise ValueError("DemoDataset: no demo files given")
         for cam in cameras:
             if cam not in CAMERA_HDF5_KEYS:
-                raise ValueError(f"DemoDataset: unknown camera {cam!r}; expected one of {list(CAMERA_HDF5_KEYS)}")
+                raise ValueError(
+                    f"DemoDataset: unknown camera {cam!r}; expected one of {list(CAMERA_HDF5_KEYS)}"
+                )
         self.files = [Path(f) for f in files]
         self.cameras = list(cameras)
         self.image_size = int(image_size)
@@ -122,7 +126,9 @@ class DemoDataset:
                         )
                 for key in STATE_KEYS:
                     if key not in obs0:
-                        raise DemoFileError(f"{path}: {keys[0]}/obs has no '{key}' (state needs {STATE_KEYS})")
+                        raise DemoFileError(
+                            f"{path}: {keys[0]}/obs has no '{key}' (state needs {STATE_KEYS})"
+                        )
                 if not plan:  # what the data was recorded with (checkpoints record it)
                     self.source_info = {
                         "resolution": list(obs0[CAMERA_HDF5_KEYS[self.cameras[0]]].shape[1:3]),
@@ -159,17 +165,27 @@ class DemoDataset:
                     demo = reader.demo(key, obs_keys=obs_keys)
                     sl = slice(pos, pos + length)
                     for cam in self.cameras:
-                        frames = to_upright(demo.obs[CAMERA_HDF5_KEYS[cam]], reader.image_convention)
+                        frames = to_upright(
+                            demo.obs[CAMERA_HDF5_KEYS[cam]], reader.image_convention
+                        )
                         self.images[cam][sl] = resize_frames(frames, s)
                     self.state[sl] = np.concatenate([demo.obs[k] for k in STATE_KEYS], axis=1)
                     self.action[sl] = demo.actions
                     if traces is not None:
-                        self.trace[sl], self.trace_valid[sl] = self._read_trace(traces, path, key, length)
+                        self.trace[sl], self.trace_valid[sl] = self._read_trace(
+                            traces, path, key, length
+                        )
                     self.episode_start[sl] = pos
                     self.episode_length[sl] = length
                     self.episode_of_frame[sl] = len(self.episodes)
                     self.episodes.append(
-                        {"file": str(path), "demo": key, "instruction": instruction, "start": pos, "length": length}
+                        {
+                            "file": str(path),
+                            "demo": key,
+                            "instruction": instruction,
+                            "start": pos,
+                            "length": length,
+                        }
                     )
                     pos += length
                     bar.update(length)
@@ -190,7 +206,11 @@ class DemoDataset:
             f = h5py.File(path, "r")
         except OSError as e:
             raise DemoFileError(f"{path}: not a readable HDF5 trace sidecar ({e})") from e
-        for attr, expected in (("image_convention", "upright"), ("coords", "normalized_xy"), ("camera", "agentview")):
+        for attr, expected in (
+            ("image_convention", "upright"),
+            ("coords", "normalized_xy"),
+            ("camera", "agentview"),
+        ):
             got = f.attrs.get(attr)
             got = got.decode() if isinstance(got, bytes) else got
             if got != expected:
@@ -207,13 +227,17 @@ class DemoDataset:
                 )
         return f
 
-    def _read_trace(self, f: h5py.File, path: Path, key: str, length: int) -> tuple[np.ndarray, np.ndarray]:
+    def _read_trace(
+        self, f: h5py.File, path: Path, key: str, length: int
+    ) -> tuple[np.ndarray, np.ndarray]:
         where = f"{f.filename}: {key}/{self.trace_key}"
         if key not in f or self.trace_key not in f[key]:
             raise DemoFileError(f"{where} is missing (sidecar of {path})")
         trace = f[key][self.trace_key][()]
         if trace.shape != (length, TRACE_POINTS, 2):
-            raise DemoFileError(f"{where} has shape {trace.shape}; expected ({length}, {TRACE_POINTS}, 2)")
+            raise DemoFileError(
+                f"{where} has shape {trace.shape}; expected ({length}, {TRACE_POINTS}, 2)"
+            )
         valid = np.isfinite(trace).all(axis=(1, 2))
         return np.where(valid[:, None, None], trace, 0.0).astype(np.float32), valid
 
@@ -259,7 +283,9 @@ class DemoDataset:
         """
         idx = np.asarray(indices, dtype=np.int64)
         if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
-            raise IndexError(f"sample index out of range [0, {len(self)}): {idx.min()}..{idx.max()}")
+            raise IndexError(
+                f"sample index out of range [0, {len(self)}): {idx.min()}..{idx.max()}"
+            )
         start, length = self.episode_start[idx], self.episode_length[idx]
         obs_t, act_t, pad = self.layout.windows(idx - start, length)
         obs_i, act_i = obs_t + start[:, None], act_t + start[:, None]
@@ -289,7 +315,9 @@ class BatchIndexSampler:
     resuming at step ``s`` continues the same sequence.
     """
 
-    def __init__(self, num_samples: int, batch_size: int, seed: int = 0, rank: int = 0, world_size: int = 1):
+    def __init__(
+        self, num_samples: int, batch_size: int, seed: int = 0, rank: int = 0, world_size: int = 1
+    ):
         if num_samples < 1:
             raise ValueError("BatchIndexSampler: the dataset is empty")
         self.num_samples, self.batch_size = int(num_samples), int(batch_size)
@@ -299,7 +327,9 @@ class BatchIndexSampler:
     def global_indices(self, step: int) -> np.ndarray:
         per_epoch = self.num_samples // self.global_batch
         if per_epoch == 0:  # fewer samples than one batch: draw with replacement
-            return np.random.default_rng([self.seed, step]).integers(0, self.num_samples, self.global_batch)
+            return np.random.default_rng([self.seed, step]).integers(
+                0, self.num_samples, self.global_batch
+            )
         epoch, pos = divmod(step, per_epoch)
         perm = np.random.default_rng([self.seed, epoch]).permutation(self.num_samples)
         return perm[pos * self.global_batch : (pos + 1) * self.global_batch]

@@ -21,7 +21,9 @@ from tracepolicy.paths import trace_sidecar
 STATE_SIZE = 79  # flattened MuJoCo state length of a libero_goal scene (any length is valid)
 
 
-def synthetic_demo(length: int, size: int, seed: int, task_id: int = 0) -> tuple[DemoData, np.ndarray]:
+def synthetic_demo(
+    length: int, size: int, seed: int, task_id: int = 0
+) -> tuple[DemoData, np.ndarray]:
     """One upright demo and its per-step object trace (normalised), deterministic in ``seed``."""
     rng = np.random.default_rng(seed)
     t = np.arange(length)
@@ -56,7 +58,11 @@ def synthetic_demo(length: int, size: int, seed: int, task_id: int = 0) -> tuple
         rewards=(t == length - 1).astype(np.uint8),
         dones=(t == length - 1).astype(np.uint8),
         robot_states=rng.normal(size=(length, 9)),
-        attrs={"num_samples": length, "model_file": "<mujoco/>", "init_state": rng.normal(size=STATE_SIZE)},
+        attrs={
+            "num_samples": length,
+            "model_file": "<mujoco/>",
+            "init_state": rng.normal(size=STATE_SIZE),
+        },
     )
     path = centre / size
     return demo, path.astype(np.float32)
@@ -66,7 +72,11 @@ def _traces_from_path(path: np.ndarray, requery_every: int | None) -> tuple[np.n
     from tracepolicy.traces import resample_arc_length
 
     length = len(path)
-    query = np.zeros(length, np.int32) if requery_every is None else (np.arange(length) // requery_every) * requery_every
+    query = (
+        np.zeros(length, np.int32)
+        if requery_every is None
+        else (np.arange(length) // requery_every) * requery_every
+    )
     out = np.empty((length, 8, 2), np.float32)
     for q in np.unique(query):
         rest = path[q:] if len(path[q:]) > 1 else np.repeat(path[q:], 2, axis=0)
@@ -74,7 +84,9 @@ def _traces_from_path(path: np.ndarray, requery_every: int | None) -> tuple[np.n
     return out, query.astype(np.int32)
 
 
-def write_sidecar(demo_path: str | os.PathLike, paths: list[np.ndarray], requery_every: int = 15) -> Path:
+def write_sidecar(
+    demo_path: str | os.PathLike, paths: list[np.ndarray], requery_every: int = 15
+) -> Path:
     """A trace sidecar in the documented layout for per-demo object paths (normalised, upright)."""
     out = trace_sidecar(demo_path)
     tmp = out.with_name(out.name + ".tmp")
@@ -93,7 +105,9 @@ def write_sidecar(demo_path: str | os.PathLike, paths: list[np.ndarray], requery
             g["trace_once"], g["query_step_once"] = _traces_from_path(path, None)
             g["stage_id"] = np.zeros(len(path), np.int32)
             g["fallback"] = np.zeros(len(path), bool)
-            g.attrs["stages"] = json.dumps([{"kind": "move", "object": "square", "start": 0, "end": len(path)}])
+            g.attrs["stages"] = json.dumps(
+                [{"kind": "move", "object": "square", "start": 0, "end": len(path)}]
+            )
     os.replace(tmp, out)
     return out
 
@@ -121,16 +135,25 @@ def write_tiny_suite(
         spec = get_task(suite, task_id)
         demos, paths = [], []
         for i in range(demos_per_task):
-            demo, path = synthetic_demo(lengths[i % len(lengths)], size, seed=100 * task_id + i, task_id=task_id)
+            demo, path = synthetic_demo(
+                lengths[i % len(lengths)], size, seed=100 * task_id + i, task_id=task_id
+            )
             if convention != "upright":
                 for key in ("agentview_rgb", "eye_in_hand_rgb"):
                     demo.obs[key] = from_upright(demo.obs[key], convention)
             demos.append(demo)
             paths.append(path)
         attrs = {
-            "env_args": {"env_name": "Libero_Kitchen_Tabletop_Manipulation", "type": 1, "env_kwargs": {}},
-            "problem_info": {"problem_name": "libero_kitchen_tabletop_manipulation", "domain_name": "robosuite",
-                             "language_instruction": spec.language},
+            "env_args": {
+                "env_name": "Libero_Kitchen_Tabletop_Manipulation",
+                "type": 1,
+                "env_kwargs": {},
+            },
+            "problem_info": {
+                "problem_name": "libero_kitchen_tabletop_manipulation",
+                "domain_name": "robosuite",
+                "language_instruction": spec.language,
+            },
             "bddl_file_name": spec.bddl_path,
             "bddl_file_content": Path(spec.bddl_path).read_text(),
         }

@@ -40,7 +40,10 @@ from tracepolicy.training.dataset import (
 )
 
 # The public LIBERO sets' feature names (HuggingFaceVLA/libero, lerobot/libero*).
-LEROBOT_CAMERAS = {"agentview": "observation.images.image", "robot0_eye_in_hand": "observation.images.image2"}
+LEROBOT_CAMERAS = {
+    "agentview": "observation.images.image",
+    "robot0_eye_in_hand": "observation.images.image2",
+}
 WRIST_ALTERNATIVES = ("observation.images.image2", "observation.images.wrist_image")
 STATE_FEATURE, ACTION_FEATURE = "observation.state", "action"
 LEROBOT_CONVENTION = "rot180"
@@ -81,11 +84,16 @@ class LeRobotLiberoDataset:
         episodes = self._select_episodes(meta, instructions)
         self.fps = int(meta.fps)
         window = {
-            **{key: [(k - n_obs_steps + 1) / self.fps for k in range(n_obs_steps)] for key in self.camera_keys.values()},
+            **{
+                key: [(k - n_obs_steps + 1) / self.fps for k in range(n_obs_steps)]
+                for key in self.camera_keys.values()
+            },
             STATE_FEATURE: [(k - n_obs_steps + 1) / self.fps for k in range(n_obs_steps)],
             ACTION_FEATURE: [(k - n_obs_steps + 1) / self.fps for k in range(horizon)],
         }
-        self.lerobot = LeRobotDataset(repo_id, root=root, episodes=episodes, delta_timestamps=window)
+        self.lerobot = LeRobotDataset(
+            repo_id, root=root, episodes=episodes, delta_timestamps=window
+        )
         self.cameras, self.image_size = list(cameras), int(image_size)
         self.n_obs_steps, self.horizon = n_obs_steps, horizon
         self.image_convention = image_convention
@@ -100,7 +108,9 @@ class LeRobotLiberoDataset:
         self.frame_index = np.asarray(columns["frame_index"], dtype=np.int64)
         self._actions = np.stack(columns[ACTION_FEATURE]).astype(np.float32)
         self._states = np.stack(columns[STATE_FEATURE]).astype(np.float32)
-        task_of = {int(i): t for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
+        task_of = {
+            int(i): t for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)
+        }
         self.task_of_frame = [task_of[int(i)] for i in columns["task_index"]]
         self.instructions = list(dict.fromkeys(self.task_of_frame))
         self.trace, self.trace_valid = self._load_traces(traces_path, root, require_traces)
@@ -116,7 +126,9 @@ class LeRobotLiberoDataset:
     # -- setup ----------------------------------------------------------------------------------
     @staticmethod
     def _camera_feature(meta, cam: str) -> str:
-        names = [LEROBOT_CAMERAS.get(cam)] + (list(WRIST_ALTERNATIVES) if cam == "robot0_eye_in_hand" else [])
+        names = [LEROBOT_CAMERAS.get(cam)] + (
+            list(WRIST_ALTERNATIVES) if cam == "robot0_eye_in_hand" else []
+        )
         for name in names:
             if name in meta.features:
                 return name
@@ -159,7 +171,10 @@ class LeRobotLiberoDataset:
                 got = got.decode() if isinstance(got, bytes) else got
                 if got != expected:
                     raise ValueError(f"{path}: attr '{attr}' is {got!r}; expected {expected!r}")
-            if self.requery_every is not None and int(f.attrs.get("requery_every", -1)) != self.requery_every:
+            if (
+                self.requery_every is not None
+                and int(f.attrs.get("requery_every", -1)) != self.requery_every
+            ):
                 raise ValueError(
                     f"{path}: labelled with requery_every={f.attrs.get('requery_every')!r}; "
                     f"training asks for {self.requery_every}"
@@ -172,7 +187,9 @@ class LeRobotLiberoDataset:
                 values = f[key][()]
                 frames = self.frame_index[rows]
                 if frames.max() >= len(values):
-                    raise ValueError(f"{path}: '{key}' has {len(values)} rows; episode {ep} has frame {frames.max()}")
+                    raise ValueError(
+                        f"{path}: '{key}' has {len(values)} rows; episode {ep} has frame {frames.max()}"
+                    )
                 trace[rows] = values[frames]
         valid = np.isfinite(trace).all(axis=(1, 2))
         trace[~valid] = 0.0
@@ -191,7 +208,12 @@ class LeRobotLiberoDataset:
         out = {}
         for name, values in (("action", self._actions), ("state", self._states)):
             v = values.astype(np.float64)
-            out[name] = {"min": v.min(0).tolist(), "max": v.max(0).tolist(), "mean": v.mean(0).tolist(), "std": v.std(0).tolist()}
+            out[name] = {
+                "min": v.min(0).tolist(),
+                "max": v.max(0).tolist(),
+                "mean": v.mean(0).tolist(),
+                "std": v.std(0).tolist(),
+            }
         return out
 
     def traces_for(self, indices, rng: np.random.Generator | None = None):
@@ -250,7 +272,9 @@ def export_lerobot(
         raise FileExistsError(f"{root} exists: export_lerobot writes a new dataset folder")
     readers = [DemoFileReader(f) for f in files]
     try:
-        first = readers[0].demo(readers[0].demo_keys[0], obs_keys=[CAMERA_HDF5_KEYS[c] for c in cameras])
+        first = readers[0].demo(
+            readers[0].demo_keys[0], obs_keys=[CAMERA_HDF5_KEYS[c] for c in cameras]
+        )
         features = {
             LEROBOT_CAMERAS[cam]: {
                 "dtype": "video" if use_videos else "image",
@@ -259,18 +283,37 @@ def export_lerobot(
             }
             for cam in cameras
         }
-        features[STATE_FEATURE] = {"dtype": "float32", "shape": (8,), "names": ["x", "y", "z", "ax", "ay", "az", "g0", "g1"]}
-        features[ACTION_FEATURE] = {"dtype": "float32", "shape": (7,), "names": ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]}
+        features[STATE_FEATURE] = {
+            "dtype": "float32",
+            "shape": (8,),
+            "names": ["x", "y", "z", "ax", "ay", "az", "g0", "g1"],
+        }
+        features[ACTION_FEATURE] = {
+            "dtype": "float32",
+            "shape": (7,),
+            "names": ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"],
+        }
         root.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
         tmp.rmdir()  # LeRobotDataset.create wants to make the folder itself
         try:
-            ds = LeRobotDataset.create(repo_id, fps=fps, features=features, root=tmp, robot_type="panda", use_videos=use_videos)
+            ds = LeRobotDataset.create(
+                repo_id,
+                fps=fps,
+                features=features,
+                root=tmp,
+                robot_type="panda",
+                use_videos=use_videos,
+            )
             traces_out = h5py.File(tmp / TRACES_FILE, "w")
-            traces_out.attrs.update(camera="agentview", image_convention="upright", coords="normalized_xy")
+            traces_out.attrs.update(
+                camera="agentview", image_convention="upright", coords="normalized_xy"
+            )
             episode = 0
             total = sum(r.num_demos for r in readers)
-            with tqdm(total=total, desc="export to LeRobot", unit="demo", disable=not progress) as bar:
+            with tqdm(
+                total=total, desc="export to LeRobot", unit="demo", disable=not progress
+            ) as bar:
                 for reader in readers:
                     instruction = read_instruction(reader)
                     sidecar = trace_sidecar(reader.path)
@@ -278,15 +321,30 @@ def export_lerobot(
                     if labels is not None and "requery_every" in labels.attrs:
                         traces_out.attrs["requery_every"] = labels.attrs["requery_every"]
                     for key in reader.demo_keys:
-                        demo = reader.demo(key, obs_keys=[CAMERA_HDF5_KEYS[c] for c in cameras] + list(STATE_KEYS))
+                        demo = reader.demo(
+                            key, obs_keys=[CAMERA_HDF5_KEYS[c] for c in cameras] + list(STATE_KEYS)
+                        )
                         images = {
-                            cam: from_upright(to_upright(demo.obs[CAMERA_HDF5_KEYS[cam]], reader.image_convention), LEROBOT_CONVENTION)
+                            cam: from_upright(
+                                to_upright(
+                                    demo.obs[CAMERA_HDF5_KEYS[cam]], reader.image_convention
+                                ),
+                                LEROBOT_CONVENTION,
+                            )
                             for cam in cameras
                         }
-                        state = np.concatenate([demo.obs[k] for k in STATE_KEYS], axis=1).astype(np.float32)
+                        state = np.concatenate([demo.obs[k] for k in STATE_KEYS], axis=1).astype(
+                            np.float32
+                        )
                         for t in range(demo.num_samples):
                             frame = {LEROBOT_CAMERAS[cam]: images[cam][t] for cam in cameras}
-                            frame.update({STATE_FEATURE: state[t], ACTION_FEATURE: demo.actions[t].astype(np.float32), "task": instruction})
+                            frame.update(
+                                {
+                                    STATE_FEATURE: state[t],
+                                    ACTION_FEATURE: demo.actions[t].astype(np.float32),
+                                    "task": instruction,
+                                }
+                            )
                             ds.add_frame(frame)
                         ds.save_episode()
                         if labels is not None and key in labels:

@@ -63,7 +63,9 @@ def init_distributed() -> tuple[int, int, int]:
 
 def pick_device(name: str, local_rank: int) -> torch.device:
     if name == "auto":
-        return torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
+        return (
+            torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
+        )
     if name == "cuda" and dist.is_initialized():
         return torch.device(f"cuda:{local_rank}")
     return torch.device(name)
@@ -184,7 +186,10 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
         weight_decay=cfg.optim.weight_decay,
     )
     lr_scheduler = get_scheduler(
-        cfg.optim.scheduler, optimizer, num_warmup_steps=cfg.optim.warmup_steps, num_training_steps=cfg.steps
+        cfg.optim.scheduler,
+        optimizer,
+        num_warmup_steps=cfg.optim.warmup_steps,
+        num_training_steps=cfg.steps,
     )
     ema = None
     if cfg.ema.enabled:
@@ -257,7 +262,11 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
 
     last = None
     bar = tqdm(
-        total=cfg.steps, initial=start_step, desc="train", unit="step", disable=not (cfg.progress and rank == 0)
+        total=cfg.steps,
+        initial=start_step,
+        desc="train",
+        unit="step",
+        disable=not (cfg.progress and rank == 0),
     )
     t0, samples = time.perf_counter(), 0
     try:
@@ -266,8 +275,12 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
             global_idx = sampler.global_indices(step)
             traces = dataset.traces_for(global_idx, sampler.augmentation_rng(step))
             local = sampler.local_slice
-            batch = dataset.get_batch(global_idx[local], traces=(traces[0][local], traces[1][local]))
-            loss, grad_norm = train_step(model, batch, optimizer, lr_scheduler, cfg.optim.grad_clip_norm, step)
+            batch = dataset.get_batch(
+                global_idx[local], traces=(traces[0][local], traces[1][local])
+            )
+            loss, grad_norm = train_step(
+                model, batch, optimizer, lr_scheduler, cfg.optim.grad_clip_norm, step
+            )
             if ema is not None:
                 ema.step(policy.parameters())
             samples += len(global_idx)

@@ -3,7 +3,6 @@ LeRobot-format dataset, and the env metadata a checkpoint records about it."""
 
 from __future__ import annotations
 
-import inspect
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +21,9 @@ def suite_tasks(cfg: DictConfig) -> list[int]:
     tasks = list(range(count)) if cfg.suite.tasks is None else [int(t) for t in cfg.suite.tasks]
     bad = [t for t in tasks if not 0 <= t < count]
     if bad:
-        raise ValueError(f"suite.tasks={tasks}: {bad} not in [0, {count}) for suite {cfg.suite.name!r}")
+        raise ValueError(
+            f"suite.tasks={tasks}: {bad} not in [0, {count}) for suite {cfg.suite.name!r}"
+        )
     return tasks
 
 
@@ -40,14 +41,6 @@ def demo_files(cfg: DictConfig) -> list[Path]:
     return [root / f"{get_task(cfg.suite.name, t).name}_demo.hdf5" for t in suite_tasks(cfg)]
 
 
-def _call_with_supported(fn, **kwargs):
-    """Call ``fn`` with the keyword arguments its signature accepts (optional extras are dropped)."""
-    params = inspect.signature(fn).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return fn(**kwargs)
-    return fn(**{k: v for k, v in kwargs.items() if k in params})
-
-
 def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
     """The configured demo files; missing ones are generated (and sidecars labelled) when allowed."""
     files = demo_files(cfg)
@@ -63,14 +56,17 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
         from tracepolicy.data.generate import ensure_dataset
 
         print(f"generating {cfg.data.demos_per_task} demos for {cfg.suite.name} tasks {missing} ...")
-        _call_with_supported(
-            ensure_dataset,
-            suite=cfg.suite.name,
+        ensure_dataset(
+            cfg.suite.name,
             tasks=missing,
             demos_per_task=cfg.data.demos_per_task,
             resolution=cfg.data.render_resolution,
             render_profile=cfg.data.render_profile,
-            root=Path(cfg.data.root) if cfg.data.root else None,
+            cameras=list(cfg.policy.cameras),
+            out_dir=cfg.data.root,
+            workers=cfg.data.generate_workers,
+            seed=cfg.seed,
+            progress=cfg.progress,
         )
     if need_traces and cfg.data.generate:
         from tracepolicy.data import labels

@@ -1,0 +1,93 @@
+"""Demo generation end to end on the real simulator: shards, the assembled file, replay, resume."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tracepolicy.data.generate import REPORT_NAME, GenerateConfig, generate, parse_config
+from tracepolicy.data.hdf5 import DemoFileReader
+from tracepolicy.envs.libero import LiberoEnv
+
+
+def test_parse_config_rejects_typos_and_bad_values():
+    cfg = parse_config(["suite=libero_goal", "tasks=[1,8]", "demos_per_task=3", "workers=2"])
+    assert cfg.tasks == [1, 8] and cfg.demos_per_task == 3 and cfg.workers == 2
+    with pytest.raises(SystemExit, match="demos_per_tsk"):
+        parse_config(["demos_per_tsk=3"])
+    with pytest.raises(SystemExit, match="workers"):
+        parse_config(["workers=two"])
+    with pytest.raises(ValueError, match="demos_per_task"):
+        GenerateConfig(demos_per_task=0)
+
+
+def test_unknown_suite_or_task_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="libero_nope"):
+        generate(GenerateConfig(suite="libero_nope", out_dir=str(tmp_path), progress=False))
+    with pytest.raises(ValueError, match="task id 42"):
+        generate(GenerateConfig(tasks=[42], out_dir=str(tmp_path), progress=False))
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_generate_two_demos_replay_and_resume(tmp_path):
+    cfg = GenerateConfig(
+        suite="libero_goal",
+        tasks=[8],
+        demos_per_task=2,
+        init_states=[0, 1, 2],
+        resolution=32,
+        cameras=["agentview"],
+        render_profile="fast",
+        out_dir=str(tmp_path),
+        progress=False,
+    )
+    table = generate(cfg)
+    assert table[8]["status"] == "written" and table[8]["demos"] == 2
+    path = tmp_path / "put_the_bowl_on_the_plate_demo.hdf5"
+    with DemoFileReader(path) as r:
+        assert r.num_demos == 2 and r.image_convention == "upright"
+        a = r.data_attrs
+        assert a["tracepolicy_resolution"].tolist() == [32, 32]
+        assert a["tracepolicy_cameras"] == ["agentview"]
+        assert a["tracepolicy_task_id"] == 8 and a["tracepolicy_suite"] == "libero_goal"
+        assert a["problem_info"]["language_instruction"] == "put the bowl on the plate"
+        demo = r.demo(r.demo_keys[1])
+    T = demo.num_samples
+    assert demo.obs["agentview_rgb"].shape == (T, 32, 32, 3)
+    assert demo.obs["ee_pos"].shape == (T, 3) and demo.robot_states.shape == (T, 9)
+    assert demo.rewards[-1] == 1 and demo.dones[-1] == 1 and demo.rewards[:-1].sum() == 0
+    stages = demo.attrs["tracepolicy_stages"]
+    assert stages == [
+        {"kind": "pick_place", "object": "akita_black_bowl_1_main", "target": "plate_1",
+         "start": 0, "end": T}
+    ]
+
+    # Replaying `states` in a fresh env reproduces the stored frames and ends in success.
+    env = LiberoEnv("libero_goal", 8, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        env.reset(options={"init_state_id": int(demo.attrs["init_state_id"])})
+        for t in (0, T // 2, T - 1):
+            env.set_sim_state(demo.states[t])
+            np.testing.assert_array_equal(env.render_images()["agentview"], demo.obs["agentview_rgb"][t])
+        env.set_sim_state(demo.states[-1])
+        env.step_physics(demo.actions[-1])
+        assert env.check_success()
+    finally:
+        env.close()
+
+    report = json.loads((tmp_path / REPORT_NAME).read_text())
+    assert report["libero_goal"]["8"]["successes"] == 2
+
+    # A rerun with the file in place does nothing; with the file gone it rebuilds from the shards
+    # without a single new attempt.
+    assert generate(cfg)[8]["status"] == "exists"
+    path.unlink()
+    shards = sorted((tmp_path / ".shards").rglob("*.*"))
+    mtimes = [p.stat().st_mtime_ns for p in shards]
+    again = generate(cfg)
+    assert again[8]["status"] == "written" and again[8]["attempts"] == table[8]["attempts"]
+    assert sorted((tmp_path / ".shards").rglob("*.*")) == shards
+    assert [p.stat().st_mtime_ns for p in shards] == mtimes
+    with DemoFileReader(path) as r:
+        np.testing.assert_array_equal(r.demo(r.demo_keys[1]).actions, demo.actions)
