@@ -48,7 +48,7 @@ def test_generate_two_demos_replay_and_resume(tmp_path):
     with DemoFileReader(path) as r:
         assert r.num_demos == 2 and r.image_convention == "upright"
         a = r.data_attrs
-        assert a["tracepolicy_resolution"].tolist() == [32, 32]
+        assert list(a["tracepolicy_resolution"]) == [32, 32]
         assert a["tracepolicy_cameras"] == ["agentview"]
         assert a["tracepolicy_task_id"] == 8 and a["tracepolicy_suite"] == "libero_goal"
         assert a["problem_info"]["language_instruction"] == "put the bowl on the plate"
