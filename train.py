@@ -16,11 +16,16 @@ register_configs()
 
 @hydra.main(config_path="configs", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    import torch.distributed as dist
+
     from tracepolicy.training.loop import train
 
     run_dir = cfg.output_dir or HydraConfig.get().runtime.output_dir
     last = train(cfg, run_dir)
-    print(f"checkpoint: {last}")
+    if not dist.is_initialized() or dist.get_rank() == 0:
+        print(f"checkpoint: {last}")
+    if dist.is_initialized():
+        dist.destroy_process_group()
 
 
 if __name__ == "__main__":

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from tracepolicy.envs.libero import LiberoEnv
 
 from tracepolicy.data.experts import STAGE_KINDS, UnsupportedGoalError, attempt, plan_task
-from tracepolicy.envs.libero import LiberoEnv
 
 pytestmark = pytest.mark.sim
 

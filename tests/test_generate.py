@@ -4,10 +4,10 @@ import json
 
 import numpy as np
 import pytest
+from tracepolicy.envs.libero import LiberoEnv
 
 from tracepolicy.data.generate import REPORT_NAME, GenerateConfig, generate, parse_config
 from tracepolicy.data.hdf5 import DemoFileReader
-from tracepolicy.envs.libero import LiberoEnv
 
 
 def test_parse_config_rejects_typos_and_bad_values():
@@ -59,8 +59,13 @@ def test_generate_two_demos_replay_and_resume(tmp_path):
     assert demo.rewards[-1] == 1 and demo.dones[-1] == 1 and demo.rewards[:-1].sum() == 0
     stages = demo.attrs["tracepolicy_stages"]
     assert stages == [
-        {"kind": "pick_place", "object": "akita_black_bowl_1_main", "target": "plate_1",
-         "start": 0, "end": T}
+        {
+            "kind": "pick_place",
+            "object": "akita_black_bowl_1_main",
+            "target": "plate_1",
+            "start": 0,
+            "end": T,
+        }
     ]
 
     # Replaying `states` in a fresh env reproduces the stored frames and ends in success.
@@ -69,7 +74,9 @@ def test_generate_two_demos_replay_and_resume(tmp_path):
         env.reset(options={"init_state_id": int(demo.attrs["init_state_id"])})
         for t in (0, T // 2, T - 1):
             env.set_sim_state(demo.states[t])
-            np.testing.assert_array_equal(env.render_images()["agentview"], demo.obs["agentview_rgb"][t])
+            np.testing.assert_array_equal(
+                env.render_images()["agentview"], demo.obs["agentview_rgb"][t]
+            )
         env.set_sim_state(demo.states[-1])
         env.step_physics(demo.actions[-1])
         assert env.check_success()

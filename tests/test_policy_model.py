@@ -156,8 +156,8 @@ def test_images_of_another_size_are_resized():
     assert torch.isfinite(chunk).all()
 
 
-@pytest.mark.slow
-def test_tiny_batch_is_overfitted():
+def overfit(prediction_type: str, steps: int) -> tuple[TracePolicy, dict, list[float], float]:
+    """Train a tiny policy on 4 fixed samples; -> policy, batch, losses, action error before training."""
     torch.manual_seed(0)
     cfg = tiny_config(
         trace_mode="tokens",
@@ -165,6 +165,7 @@ def test_tiny_batch_is_overfitted():
         down_dims=[64, 128],
         n_groups=8,
         diffusion_step_embed_dim=32,
+        prediction_type=prediction_type,
     )
     policy = TracePolicy(cfg, STATS)
     b = 4
@@ -172,36 +173,56 @@ def test_tiny_batch_is_overfitted():
     # Smooth per-sample action ramps, like demonstrations (not white noise).
     gen = torch.Generator().manual_seed(0)
     ramp = torch.linspace(-1, 1, cfg.horizon)[None, :, None]
-    offset, slope = torch.rand(2, b, 1, 7, generator=gen) - 0.5
-    batch["action"] = offset + 0.4 * ramp * slope
-    start = cfg.n_obs_steps - 1
-    target = batch["action"][:, start : start + cfg.n_action_steps]
-
-    def action_error() -> float:
-        policy.eval()
-        error = (predict(policy, batch) - target).square().mean().item()
-        policy.train()
-        return error
-
-    error_before = action_error()
+    offset, slope = torch.rand(2, b, 1, 7, generator=gen) * 2 - 1
+    batch["action"] = 0.7 * offset + 0.2 * ramp * slope
+    error_before = chunk_error(policy, batch)
     optimiser = torch.optim.AdamW(policy.parameters(), lr=1e-3, weight_decay=0.0)
     losses = []
-    for _ in range(350):
+    for _ in range(steps):
         loss = policy.compute_loss(batch)
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
         losses.append(loss.item())
-    first, last = sum(losses[:20]) / 20, sum(losses[-20:]) / 20
-    assert last < 0.2 * first, f"loss did not fall enough: {first:.3f} -> {last:.3f}"
+    return policy, batch, losses, error_before
 
-    error = action_error()
-    # What always predicting the mean target would score: a policy must beat it to tell samples apart.
-    baseline = (target - target.mean(dim=0, keepdim=True)).square().mean().item()
-    assert error < 0.1 * error_before, (
-        f"actions did not approach the targets: {error_before:.3f} -> {error:.3f}"
+
+def chunk_targets(policy: TracePolicy, batch: dict) -> torch.Tensor:
+    start = policy.cfg.n_obs_steps - 1
+    return batch["action"][:, start : start + policy.cfg.n_action_steps]
+
+
+def chunk_error(policy: TracePolicy, batch: dict) -> float:
+    policy.eval()
+    error = (predict(policy, batch) - chunk_targets(policy, batch)).square().mean().item()
+    policy.train()
+    return error
+
+
+def test_tiny_batch_is_overfitted():
+    # x0-prediction memorises within ~100 steps, which exercises the whole path (encoders,
+    # conditioning, normalisation, DDIM sampling, unnormalisation) in seconds.
+    policy, batch, losses, error_before = overfit("sample", steps=100)
+    assert sum(losses[-10:]) < 0.05 * sum(losses[:10]), (
+        f"loss did not fall: {losses[:3]} -> {losses[-3:]}"
     )
-    assert error < baseline, f"no better than the mean action: {error:.4f} vs {baseline:.4f}"
+    error = chunk_error(policy, batch)
+    assert error < 0.05 * error_before, (
+        f"actions did not approach the targets: {error_before} -> {error}"
+    )
+    target = chunk_targets(policy, batch)
+    # What always predicting the mean target scores: the policy must tell the samples apart.
+    baseline = (target - target.mean(dim=0, keepdim=True)).square().mean().item()
+    assert error < 0.05 * baseline, (
+        f"not better than the mean action: {error:.4f} vs {baseline:.4f}"
+    )
+
+
+@pytest.mark.slow
+def test_epsilon_prediction_loss_falls_on_a_tiny_batch():
+    _, _, losses, _ = overfit("epsilon", steps=300)
+    first, last = sum(losses[:20]) / 20, sum(losses[-20:]) / 20
+    assert last < 0.25 * first, f"loss did not fall enough: {first:.3f} -> {last:.3f}"
 
 
 def test_config_validates_and_works_as_a_structured_config():

@@ -45,6 +45,7 @@ class GenerateConfig:
     out_dir: str | None = None  # default: tracepolicy.paths.dataset_dir(suite)
     max_steps: int | None = None  # default: the suite's episode limit
     progress: bool = True
+    coverage_only: bool = False  # attempt every init state once, render nothing, print the rates
 
     def __post_init__(self):
         if self.demos_per_task < 1:
@@ -86,7 +87,11 @@ def _shard_stem(job: Job) -> str:
 
 
 def _job_seed(cfg: GenerateConfig, job: Job) -> int:
-    return int(np.random.SeedSequence([cfg.seed, job.task_id, job.init_state_id, job.rep]).generate_state(1)[0])
+    return int(
+        np.random.SeedSequence([cfg.seed, job.task_id, job.init_state_id, job.rep]).generate_state(
+            1
+        )[0]
+    )
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
@@ -188,6 +193,74 @@ def run_job(cfg: GenerateConfig, job: Job) -> dict:
     return summary
 
 
+def run_attempt_only(cfg: GenerateConfig, job: Job) -> dict:
+    """One physics-only attempt, nothing saved (coverage measurement)."""
+    from tracepolicy.data.experts import attempt
+
+    env = _env_for(cfg, job.task_id)
+    t0 = time.perf_counter()
+    ep = attempt(env, job.init_state_id, _job_seed(cfg, job), cfg.max_steps)
+    return {
+        "task_id": job.task_id,
+        "init_state_id": job.init_state_id,
+        "success": ep.success,
+        "steps": ep.num_steps,
+        "attempt_s": time.perf_counter() - t0,
+        "log": ep.log[-4:],
+    }
+
+
+def coverage(cfg: GenerateConfig) -> dict[int, dict]:
+    """Expert success over the init states of each task (one attempt each, physics only)."""
+    from tqdm import tqdm
+
+    from tracepolicy.envs.libero import get_task, n_tasks
+
+    task_ids = list(range(n_tasks(cfg.suite))) if cfg.tasks is None else [int(t) for t in cfg.tasks]
+    specs = {t: get_task(cfg.suite, t) for t in task_ids}
+    jobs = [
+        j
+        for t, sp in specs.items()
+        for j in _candidate_jobs(cfg, t, sp.n_init_states)
+        if j.rep == 0
+    ]
+    results = []
+    bar = tqdm(
+        total=len(jobs), desc=f"coverage {cfg.suite}", unit="attempt", disable=not cfg.progress
+    )
+    if cfg.workers == 1:
+        for job in jobs:
+            results.append(run_attempt_only(cfg, job))
+            bar.update(1)
+    else:
+        with ProcessPoolExecutor(
+            cfg.workers, mp_context=get_context("spawn"), initializer=_worker_init
+        ) as pool:
+            for res in pool.map(run_attempt_only, [cfg] * len(jobs), jobs):
+                results.append(res)
+                bar.update(1)
+    bar.close()
+    table = {}
+    for t, spec in specs.items():
+        mine = [r for r in results if r["task_id"] == t]
+        ok = [r for r in mine if r["success"]]
+        table[t] = {
+            "task": spec.name,
+            "attempts": len(mine),
+            "successes": len(ok),
+            "rate": len(ok) / len(mine) if mine else 0.0,
+            "demos": 0,
+            "mean_steps": float(np.mean([r["steps"] for r in ok])) if ok else None,
+            "failed_init_states": [r["init_state_id"] for r in mine if not r["success"]],
+            "status": "coverage",
+        }
+    path = _out_dir(cfg) / "expert_coverage.json"
+    report = json.loads(path.read_text()) if path.is_file() else {}
+    report[cfg.suite] = {str(t): row for t, row in table.items()}
+    _atomic_write_text(path, json.dumps(report, indent=1))
+    return table
+
+
 def _worker_init() -> None:
     import torch
 
@@ -209,7 +282,12 @@ def _data_attrs(cfg: GenerateConfig, task_id: int) -> dict:
         "controller": "OSC_POSE",
     }
     return {
-        "env_args": {"type": 1, "env_name": spec.name, "bddl_file": str(bddl), "env_kwargs": env_kwargs},
+        "env_args": {
+            "type": 1,
+            "env_name": spec.name,
+            "bddl_file": str(bddl),
+            "env_kwargs": env_kwargs,
+        },
         "problem_info": {
             "problem_name": spec.name,
             "domain_name": "robosuite",
@@ -232,7 +310,9 @@ def _candidate_jobs(cfg: GenerateConfig, task_id: int, n_init: int) -> list[Job]
     ids = list(range(n_init)) if cfg.init_states is None else list(cfg.init_states)
     for k in ids:
         if not 0 <= k < n_init:
-            raise ValueError(f"init_states: id {k} is out of range [0, {n_init}) for {cfg.suite} task {task_id}")
+            raise ValueError(
+                f"init_states: id {k} is out of range [0, {n_init}) for {cfg.suite} task {task_id}"
+            )
     # Demos beyond the number of init states reuse init states with other seeds (rep >= 1).
     reps = max(cfg.attempts_per_init, -(-cfg.demos_per_task // len(ids)))
     return [Job(task_id, k, r) for r in range(reps) for k in ids]
@@ -402,7 +482,9 @@ def ensure_dataset(
     """The demo files of `tasks`, generated first where missing or too small (training calls this)."""
     cfg = GenerateConfig(suite=suite, tasks=tasks, demos_per_task=demos_per_task, **kwargs)
     table = generate(cfg)
-    short = {t: r["status"] for t, r in table.items() if r.get("status") not in ("exists", "written")}
+    short = {
+        t: r["status"] for t, r in table.items() if r.get("status") not in ("exists", "written")
+    }
     if short:
         raise RuntimeError(
             f"could not generate {demos_per_task} demos for {suite} tasks {sorted(short)}: {short}; "
@@ -434,9 +516,10 @@ def main(argv: list[str]) -> int:
         print("arguments (key=value):", ", ".join(GenerateConfig.__dataclass_fields__))
         return 0
     cfg = parse_config(argv)
-    table = generate(cfg)
+    table = coverage(cfg) if cfg.coverage_only else generate(cfg)
     print(format_table(table))
-    print(f"report: {_out_dir(cfg) / REPORT_NAME}")
+    name = "expert_coverage.json" if cfg.coverage_only else REPORT_NAME
+    print(f"report: {_out_dir(cfg) / name}")
     return 0
 
 

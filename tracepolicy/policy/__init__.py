@@ -1,4 +1,13 @@
-"""The trace-conditioned Diffusion Policy: config, model and runtime API."""
+"""The trace-conditioned Diffusion Policy: config, model and runtime API.
+
+    cfg = PolicyConfig.preset("cpu", trace_mode="raster", instructions=[...])   # or PolicyConfig(...)
+    policy = TracePolicy(cfg, stats)   # stats = {"action": {"min", "max"}, "state": {"min", "max"}}
+    loss = policy.compute_loss(batch)                 # batch keys as in docs/ARCHITECTURE.md
+    chunk = policy.predict_action_chunk(obs_batch)    # (B, n_action_steps, 7), env units
+    policy.reset(); action = policy.select_action(obs, trace)   # (7,), one env step
+
+`PRESET_POLICY_DIMS` holds the model dims of the `smoke` / `cpu` / `paper` presets.
+"""
 
 from tracepolicy.policy.config import PRESET_POLICY_DIMS, TRACE_MODES, PolicyConfig
 from tracepolicy.policy.policy import TracePolicy

@@ -26,9 +26,11 @@ PRESET_POLICY_DIMS: dict[str, dict[str, Any]] = {
         "n_groups": 4,
         "diffusion_step_embed_dim": 16,
         "encoder_widths": [8, 16],
+        "encoder_blocks_per_stage": 1,
         "spatial_softmax_keypoints": 8,
         "encoder_feature_dim": 16,
         "condition_dim": 16,
+        "num_inference_steps": 4,
     },
     "cpu": {
         "image_size": 64,

@@ -30,9 +30,10 @@ class BasicBlock(nn.Module):
             )
 
     def forward(self, x: Tensor) -> Tensor:
-        out = F.relu(self.norm1(self.conv1(x)))
+        # In-place adds/ReLUs on GroupNorm outputs are safe (GroupNorm's backward keeps its input).
+        out = F.relu_(self.norm1(self.conv1(x)))
         out = self.norm2(self.conv2(out))
-        return F.relu(out + self.shortcut(x))
+        return F.relu_(out.add_(self.shortcut(x)))
 
 
 class SpatialSoftmax(nn.Module):
@@ -69,7 +70,7 @@ class ImageEncoder(nn.Module):
         layers: list[nn.Module] = [
             nn.Conv2d(in_channels, stem, 7, 2, 3, bias=False),
             group_norm(stem, group_size),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
             nn.MaxPool2d(3, 2, 1),
         ]
         c_in = stem

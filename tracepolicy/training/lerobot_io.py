@@ -365,3 +365,25 @@ def export_lerobot(
         for r in readers:
             r.close()
     return root
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m tracepolicy.training.lerobot_io --repo-id me/libero_goal_ours --root out/ FILE...``"""
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        description="export demo files (+ trace sidecars) to LeRobot format"
+    )
+    parser.add_argument("files", nargs="+", help="*_demo.hdf5 files in the official layout")
+    parser.add_argument("--repo-id", required=True)
+    parser.add_argument("--root", required=True, help="a new folder for the dataset")
+    parser.add_argument("--fps", type=int, default=20)
+    parser.add_argument("--videos", action="store_true", help="encode videos instead of PNG frames")
+    args = parser.parse_args(argv)
+    out = export_lerobot(args.files, args.repo_id, args.root, fps=args.fps, use_videos=args.videos)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

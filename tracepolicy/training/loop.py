@@ -10,6 +10,7 @@ import json
 import os
 import tempfile
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -115,7 +116,7 @@ class MetricsLogger:
             import wandb
 
             id_file = run_dir / "wandb_id.txt"  # the same wandb run continues after resume
-            run_id = id_file.read_text().strip() if id_file.is_file() else wandb.util.generate_id()
+            run_id = id_file.read_text().strip() if id_file.is_file() else uuid.uuid4().hex[:8]
             id_file.write_text(run_id)
             self.run = wandb.init(
                 mode=self.mode,
@@ -222,7 +223,7 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
             start_step = int(state["step"])
             if rank == 0:
                 print(f"resumed from {ckpt} at step {start_step}")
-    elif rank == 0 and resolve_checkpoint_or_none(run_dir) is not None:
+    elif resolve_checkpoint_or_none(run_dir) is not None:  # every rank checks: none waits alone
         raise FileExistsError(
             f"{run_dir} already holds checkpoints: pass resume=true to continue, or choose another output_dir"
         )

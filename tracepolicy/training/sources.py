@@ -55,7 +55,9 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
             )
         from tracepolicy.data.generate import ensure_dataset
 
-        print(f"generating {cfg.data.demos_per_task} demos for {cfg.suite.name} tasks {missing} ...")
+        print(
+            f"generating {cfg.data.demos_per_task} demos for {cfg.suite.name} tasks {missing} ..."
+        )
         ensure_dataset(
             cfg.suite.name,
             tasks=missing,

@@ -13,7 +13,7 @@ import numpy as np
 
 from . import skills
 from .affordances import Grasp, handle_grasp, is_rim_object, object_grasp
-from .plan import Stage, _articulated_object, _articulation_joints, articulation_is, plan_task
+from .plan import Stage, _articulated_object, articulation_is, plan_task
 from .scene import Scene
 from .skills import CLOSE, FINGERTIP_BELOW_GRIP, OPEN, SkillContext
 
@@ -123,7 +123,9 @@ class ScriptedExpert:
         radius = min(box.half[0], box.half[1])
         offset = -(radius + 0.012)  # behind the object
         # Dishes flare outwards: push their rim's top edge, lower the finger wedges under it.
-        lift = 2 * box.half[2] - 0.005 if is_rim_object(self._category(stage.bddl_object)) else 0.012
+        lift = (
+            2 * box.half[2] - 0.005 if is_rim_object(self._category(stage.bddl_object)) else 0.012
+        )
         z = box.lo[2] + FINGERTIP_BELOW_GRIP + min(lift, 2 * box.half[2] - 0.004)
         ctx.gripper = CLOSE
         ctx.orientation = None
@@ -135,7 +137,9 @@ class ScriptedExpert:
             d = err / np.linalg.norm(err)
             ctx.yaw = skills.yaw_for_fingers(np.array([-d[1], d[0]]))  # thin side of the hand leads
             start = centre + d * offset
-            yield from skills.move_to(ctx, [*scene.eef_pos[:2], max(scene.eef_pos[2], z + 0.1)], tol=0.02)
+            yield from skills.move_to(
+                ctx, [*scene.eef_pos[:2], max(scene.eef_pos[2], z + 0.1)], tol=0.02
+            )
             yield from skills.move_to(ctx, [*start, z + 0.1], tol=0.015)
             yield from skills.move_to(ctx, [*start, z], tol=0.008, speed=0.6)
             speed = min(ctx.speed, self.rng.uniform(0.4, 0.6))

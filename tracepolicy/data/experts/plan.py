@@ -32,7 +32,13 @@ class Stage:
 
     def record(self, start: int, end: int) -> dict:
         """The `tracepolicy_stages` entry of this stage."""
-        return {"kind": self.kind, "object": self.object, "target": self.target, "start": start, "end": end}
+        return {
+            "kind": self.kind,
+            "object": self.object,
+            "target": self.target,
+            "start": start,
+            "end": end,
+        }
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -94,16 +100,21 @@ def plan_task(robosuite_env, task_name: str = "", language: str | None = None) -
             unsupported(pred, f"no skill for {op!r}")
         for a in args:
             if a not in names:
-                unsupported(pred, f"{a!r} is neither an object, a fixture nor a region of the scene")
+                unsupported(
+                    pred, f"{a!r} is neither an object, a fixture nor a region of the scene"
+                )
         if op in ("on", "in"):
             if len(args) != 2:
                 unsupported(pred, "expected two arguments")
             obj, target = args
             if obj not in env.objects_dict:
                 unsupported(pred, f"{obj!r} is not a movable object")
-            if op == "in" and target in env.object_sites_dict and _articulation_joints(env, target):
-                if not articulation_is(env, scene, target, "open"):
-                    stages.append(_articulation_stage(env, scene, "open", target, pred))
+            # Putting something into a closed drawer needs the drawer opened first.
+            into_articulated = (
+                op == "in" and target in env.object_sites_dict and _articulation_joints(env, target)
+            )
+            if into_articulated and not articulation_is(env, scene, target, "open"):
+                stages.append(_articulation_stage(env, scene, "open", target, pred))
             kind = "push" if op == "on" and "push" in words else "pick_place"
             stages.append(
                 Stage(kind, scene.object_body(obj), target, bddl_object=obj, predicate=list(pred))
@@ -113,7 +124,9 @@ def plan_task(robosuite_env, task_name: str = "", language: str | None = None) -
                 unsupported(pred, "expected one argument")
             if not _articulation_joints(env, args[0]):
                 unsupported(pred, f"{args[0]!r} has no joint to open or turn")
-            kind = {"open": "open", "close": "close", "turnon": "turn_on", "turnoff": "turn_off"}[op]
+            kind = {"open": "open", "close": "close", "turnon": "turn_on", "turnoff": "turn_off"}[
+                op
+            ]
             stages.append(_articulation_stage(env, scene, kind, args[0], pred))
     stages.sort(key=lambda s: _ORDER[s.kind])  # stable: keeps the BDDL order within a kind
     return stages

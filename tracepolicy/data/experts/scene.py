@@ -177,7 +177,9 @@ class Scene:
     def gripper_touches(self, body: str) -> bool:
         mine = self._subtree(body)
         for a, b in self._contact_bodies():
-            if (a in mine and b in self._gripper_bodies) or (b in mine and a in self._gripper_bodies):
+            if (a in mine and b in self._gripper_bodies) or (
+                b in mine and a in self._gripper_bodies
+            ):
                 return True
         return False
 

@@ -33,7 +33,9 @@ class SkillContext:
     speed: float = 1.0  # largest |action| on the position axes
     yaw: float = 0.0  # gripper yaw about world z relative to TOP_DOWN
     gripper: float = OPEN
-    orientation: np.ndarray | None = None  # explicit eef rotation (side grasps); None: top-down + yaw
+    orientation: np.ndarray | None = (
+        None  # explicit eef rotation (side grasps); None: top-down + yaw
+    )
     log: list[str] = field(default_factory=list)
 
     def action(self, target: np.ndarray, speed: float | None = None) -> np.ndarray:
@@ -165,7 +167,9 @@ def release(ctx: SkillContext, retreat: float = 0.08) -> Skill:
     return True
 
 
-def slide(ctx: SkillContext, path: list[np.ndarray], tol: float = 0.01, speed: float = 0.6) -> Skill:
+def slide(
+    ctx: SkillContext, path: list[np.ndarray], tol: float = 0.01, speed: float = 0.6
+) -> Skill:
     """Follow waypoints (e.g. pulling a drawer, sweeping round a knob) at a moderate speed."""
     ok = True
     for p in path:
