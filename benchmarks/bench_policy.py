@@ -37,6 +37,8 @@ def matched_config(preset: str) -> PolicyConfig:
         image_size=max(64, PRESET_POLICY_DIMS[preset]["image_size"]),
         cameras=CAMERAS,
         encoder_widths=RESNET18_WIDTHS,
+        encoder_blocks_per_stage=2,
+        encoder_group_size=16,
         spatial_softmax_keypoints=32,
         encoder_feature_dim=64,
         language="none",
@@ -276,6 +278,10 @@ def main() -> None:
         bench(runners, args.steps, args.repeats, cfg.n_action_steps)
         results = [r.summary(b) for r in runners]
         base = results[0] if not args.no_lerobot else None
+        if base is not None and base["params"] != results[1]["params"]:
+            raise RuntimeError(
+                f"matched models differ: {base['params']} vs {results[1]['params']} params"
+            )
         for name, result in zip(names, results, strict=True):
             print(row(name, result, None if result is base else base), flush=True)
 

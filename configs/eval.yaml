@@ -2,6 +2,7 @@
 # The protocol fields default to what the checkpoint recorded (resolution, render profile, trace
 # re-query schedule); set them here only to override.
 defaults:
+  - suite: libero_goal     # configs/suite/*.yaml (its name is used; tasks/episode limit come from below)
   - planner: null          # a configs/planner/*.yaml (oracle, learned, embodied_r1); null = no trace
   - _self_
 
@@ -9,7 +10,6 @@ checkpoint: ???            # a run folder, its checkpoints/ folder, a step folde
 mode: eval                 # eval | sweep (trace robustness sweep: needs a trace policy and a planner)
 label: null                # the arm's name in compare tables (default: "DP" / "DP+<planner>")
 out_dir: null              # default: outputs/eval/<checkpoint name>/<planner>/<suite>
-suite: libero_goal
 tasks: null                # null = every task of the suite, or a list: [0, 3, 8]
 episodes_per_task: 50
 first_init_state: 0        # init states first_init_state .. first_init_state + episodes_per_task - 1

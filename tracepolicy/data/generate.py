@@ -477,22 +477,39 @@ def format_table(table: dict[int, dict]) -> str:
 
 # -- entry points -------------------------------------------------------------------------------
 def ensure_dataset(
-    suite: str, tasks: list[int] | None = None, demos_per_task: int = 50, **kwargs
+    suite: str,
+    tasks: list[int] | None = None,
+    demos_per_task: int = 50,
+    allow_short: bool = False,
+    **kwargs,
 ) -> list[Path]:
-    """The demo files of `tasks`, generated first where missing or too small (training calls this)."""
+    """The demo files of `tasks`, generated first where missing or too small (training calls this).
+
+    A task whose expert cannot produce `demos_per_task` successes raises, unless `allow_short`:
+    then its file holds the demos there are (tasks with none are left out, with a warning).
+    """
+    import warnings
+
+    from tracepolicy.envs.libero import get_task
+
     cfg = GenerateConfig(suite=suite, tasks=tasks, demos_per_task=demos_per_task, **kwargs)
     table = generate(cfg)
     short = {
         t: r["status"] for t, r in table.items() if r.get("status") not in ("exists", "written")
     }
-    if short:
+    if short and not allow_short:
         raise RuntimeError(
             f"could not generate {demos_per_task} demos for {suite} tasks {sorted(short)}: {short}; "
-            "raise attempts_per_init or lower demos_per_task"
+            "raise attempts_per_init, lower demos_per_task or pass allow_short=True"
         )
-    from tracepolicy.envs.libero import get_task
-
-    return [_out_dir(cfg) / f"{get_task(suite, t).name}_demo.hdf5" for t in sorted(table)]
+    if short:
+        warnings.warn(f"{suite}: fewer than {demos_per_task} demos for tasks {short}", stacklevel=2)
+    out = []
+    for t in sorted(table):
+        path = _out_dir(cfg) / f"{get_task(suite, t).name}_demo.hdf5"
+        if path.is_file():
+            out.append(path)
+    return out
 
 
 def parse_config(argv: list[str]) -> GenerateConfig:

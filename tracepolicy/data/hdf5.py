@@ -33,7 +33,13 @@ IMAGE_OBS_KEYS = ("agentview_rgb", "eye_in_hand_rgb")
 ATTR_CONVENTION = "tracepolicy_image_convention"
 ATTR_STAGES = "tracepolicy_stages"
 # JSON-encoded attributes, decoded on read.
-JSON_ATTRS = ("env_args", "problem_info", "tracepolicy_cameras", "tracepolicy_resolution", ATTR_STAGES)
+JSON_ATTRS = (
+    "env_args",
+    "problem_info",
+    "tracepolicy_cameras",
+    "tracepolicy_resolution",
+    ATTR_STAGES,
+)
 
 
 class DemoFileError(ValueError):
@@ -109,6 +115,7 @@ def write_demo_file(
                 grp.attrs[key] = _encode_attr(value)
             grp.attrs["num_demos"] = n
             grp.attrs["total"] = total
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a dataset is meant to be shared
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -23,7 +23,9 @@ def settings_from_config(cfg: dict[str, Any], ckpt_env: dict[str, Any]):
     profile = cfg.get("render_profile", _AUTO)
     if profile == _AUTO:
         profile = ckpt_env.get("render_profile") or "libero"
-    suite = cfg["suite"]
+    # `suite=libero_goal` on the command line selects configs/suite/<name>.yaml (the group train.py uses
+    # too); a plain string is accepted from Python callers.
+    suite = cfg["suite"]["name"] if isinstance(cfg["suite"], dict) else cfg["suite"]
     if ckpt_env.get("suite") and ckpt_env["suite"] != suite:
         print(
             f"note: the checkpoint was trained on {ckpt_env['suite']}, evaluating on {suite}",

@@ -135,7 +135,7 @@ class ScriptedExpert:
             if np.linalg.norm(err) < 0.015:
                 break
             d = err / np.linalg.norm(err)
-            ctx.yaw = skills.yaw_for_fingers(np.array([-d[1], d[0]]))  # thin side of the hand leads
+            ctx.yaw = skills.yaw_for_fingers(np.array([-d[1], d[0]]))  # fingers across the push
             start = centre + d * offset
             yield from skills.move_to(
                 ctx, [*scene.eef_pos[:2], max(scene.eef_pos[2], z + 0.1)], tol=0.02
