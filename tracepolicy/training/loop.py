@@ -33,7 +33,7 @@ from tracepolicy.training.checkpoint import (
 )
 from tracepolicy.training.config import check_config, episode_limit, policy_config, requery_every
 from tracepolicy.training.dataset import BatchIndexSampler
-from tracepolicy.training.sources import build_dataset, env_metadata
+from tracepolicy.training.sources import build_dataset, env_metadata, suite_instructions
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -175,7 +175,10 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
         _write_resolved_config(cfg, run_dir)
 
     dataset = build_dataset(cfg, rank=rank)
-    pcfg = policy_config(cfg, dataset.instructions)
+    # The vocabulary covers every configured task, also one left without demos (allow_short), so the policy
+    # can still be evaluated on the whole suite.
+    vocabulary = list(dict.fromkeys([*suite_instructions(cfg), *dataset.instructions]))
+    pcfg = policy_config(cfg, vocabulary)
     stats = dataset.stats()
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     policy = TracePolicy(pcfg, stats).to(device)
@@ -238,7 +241,7 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
     metadata = {
         "train": OmegaConf.to_container(cfg, resolve=True),
         "env": env_metadata(cfg, dataset),
-        "instructions": dataset.instructions,
+        "instructions": vocabulary,
     }
     logger = MetricsLogger(cfg, run_dir, enabled=rank == 0)
 

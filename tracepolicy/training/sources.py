@@ -69,7 +69,12 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
             workers=cfg.data.generate_workers,
             seed=cfg.seed,
             progress=cfg.progress,
+            allow_short=cfg.data.allow_short,
         )
+        absent = [t for t, f in zip(tasks, files, strict=True) if not f.is_file()]
+        if absent:
+            print(f"warning: no demos for {cfg.suite.name} tasks {absent}: training without them")
+            files = [f for f in files if f.is_file()]
     if need_traces and cfg.data.generate:
         from tracepolicy.data import labels
 
@@ -113,6 +118,8 @@ def build_dataset(cfg: DictConfig, rank: int = 0):
     if dist.is_initialized():
         dist.barrier()
     files = demo_files(cfg)
+    if cfg.data.allow_short:
+        files = [f for f in files if f.is_file()]
     return DemoDataset(files, max_demos_per_file=cfg.data.max_demos_per_task, **common)
 
 
