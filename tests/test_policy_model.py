@@ -15,15 +15,6 @@ STATS = {
 }
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Two shared cores: intra-op threads only contend for them at these tiny sizes."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def tiny_config(**overrides) -> PolicyConfig:
     base = dict(
         image_size=24,

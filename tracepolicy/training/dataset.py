@@ -80,6 +80,20 @@ class SampleLayout:
         return np.clip(obs, 0, length - 1), np.clip(act, 0, length - 1), pad
 
 
+def normalisation_stats(**arrays: np.ndarray) -> dict[str, dict[str, list[float]]]:
+    """Per-dimension min/max/mean/std of each named (N, D) array, as the policy's normaliser takes them."""
+    out = {}
+    for name, values in arrays.items():
+        v = np.asarray(values, dtype=np.float64)
+        out[name] = {
+            "min": v.min(0).tolist(),
+            "max": v.max(0).tolist(),
+            "mean": v.mean(0).tolist(),
+            "std": v.std(0).tolist(),
+        }
+    return out
+
+
 class DemoDataset:
     """All frames of a set of demo files, with traces from their sidecars (see module docstring)."""
 
@@ -251,16 +265,7 @@ class DemoDataset:
 
     def stats(self) -> dict[str, dict[str, list[float]]]:
         """Min/max (and mean/std) of actions and state over every frame: the policy's normaliser."""
-        out = {}
-        for name, values in (("action", self.action), ("state", self.state)):
-            v = values.astype(np.float64)
-            out[name] = {
-                "min": v.min(0).tolist(),
-                "max": v.max(0).tolist(),
-                "mean": v.mean(0).tolist(),
-                "std": v.std(0).tolist(),
-            }
-        return out
+        return normalisation_stats(action=self.action, state=self.state)
 
     def traces_for(self, indices: Sequence[int], rng: np.random.Generator | None = None):
         """The (augmented when ``rng`` is given) traces and validity flags of samples ``indices``."""

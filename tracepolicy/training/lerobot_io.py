@@ -34,6 +34,7 @@ from tracepolicy.training.dataset import (
     CAMERA_HDF5_KEYS,
     STATE_KEYS,
     TRACE_POINTS,
+    normalisation_stats,
     read_instruction,
     resize_frames,
     trace_key,
@@ -205,16 +206,7 @@ class LeRobotLiberoDataset:
 
     def stats(self) -> dict[str, dict[str, list[float]]]:
         """Over the selected episodes only (the public sets' own stats cover every suite)."""
-        out = {}
-        for name, values in (("action", self._actions), ("state", self._states)):
-            v = values.astype(np.float64)
-            out[name] = {
-                "min": v.min(0).tolist(),
-                "max": v.max(0).tolist(),
-                "mean": v.mean(0).tolist(),
-                "std": v.std(0).tolist(),
-            }
-        return out
+        return normalisation_stats(action=self._actions, state=self._states)
 
     def traces_for(self, indices, rng: np.random.Generator | None = None):
         idx = np.asarray(indices, dtype=np.int64)
