@@ -53,17 +53,22 @@ def task_names(suite: str) -> list[str]:
     return [bench.get_task(i).name for i in range(bench.n_tasks)]
 
 
-@functools.cache
 def get_task(suite: str, task_id: int) -> TaskSpec:
     """The task `task_id` of `suite` with its BDDL file and its fixed init states."""
-    from libero.libero import get_libero_path
-
+    # Checked before the cache: 1.0 == 1 hashes alike, so a cached lookup would accept a float id.
     bench = _benchmark(suite)
     if not isinstance(task_id, int | np.integer) or not 0 <= task_id < bench.n_tasks:
         raise ValueError(
             f"unknown task id {task_id!r} for suite {suite!r}; expected an int in [0, {bench.n_tasks})"
         )
-    task_id = int(task_id)
+    return _load_task(suite, int(task_id))
+
+
+@functools.cache
+def _load_task(suite: str, task_id: int) -> TaskSpec:
+    from libero.libero import get_libero_path
+
+    bench = _benchmark(suite)
     task = bench.get_task(task_id)
     bddl_path = os.path.join(get_libero_path("bddl_files"), task.problem_folder, task.bddl_file)
     if not os.path.exists(bddl_path):

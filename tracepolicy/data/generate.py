@@ -108,7 +108,8 @@ _ENVS: dict = {}
 
 def _env_for(cfg: GenerateConfig, task_id: int):
     """One LiberoEnv per task and worker process, built lazily inside the worker."""
-    key = (cfg.suite, task_id)
+    # Everything the env is built with: a cached env of other cameras/resolution/profile would write wrong data.
+    key = (cfg.suite, task_id, tuple(cfg.cameras), cfg.resolution, cfg.render_profile)
     if key not in _ENVS:
         from tracepolicy.envs.libero import LiberoEnv
 
