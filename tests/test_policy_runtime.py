@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file, save_file
-from test_policy_model import INSTRUCTIONS, STATS, make_batch, one_thread, tiny_config  # noqa: F401
+from test_policy_model import INSTRUCTIONS, STATS, make_batch, tiny_config
 
 from tracepolicy.policy import TracePolicy
 
