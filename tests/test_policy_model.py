@@ -210,10 +210,19 @@ def test_tiny_batch_is_overfitted():
 
 
 @pytest.mark.slow
-def test_epsilon_prediction_loss_falls_on_a_tiny_batch():
-    _, _, losses, _ = overfit("epsilon", steps=300)
+def test_epsilon_prediction_overfits_a_tiny_batch():
+    # epsilon (the default, as in Diffusion Policy) needs more steps than x0-prediction before DDIM
+    # samples land on the targets; 600 steps get ~2.5x below the mean-action baseline here.
+    policy, batch, losses, error_before = overfit("epsilon", steps=600)
     first, last = sum(losses[:20]) / 20, sum(losses[-20:]) / 20
     assert last < 0.25 * first, f"loss did not fall enough: {first:.3f} -> {last:.3f}"
+    error = chunk_error(policy, batch)
+    assert error < 0.15 * error_before, (
+        f"actions did not approach the targets: {error_before} -> {error}"
+    )
+    target = chunk_targets(policy, batch)
+    baseline = (target - target.mean(dim=0, keepdim=True)).square().mean().item()
+    assert error < 0.6 * baseline, f"not better than the mean action: {error:.4f} vs {baseline:.4f}"
 
 
 def test_config_validates_and_works_as_a_structured_config():

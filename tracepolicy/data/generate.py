@@ -515,23 +515,16 @@ def ensure_dataset(
 
 def parse_config(argv: list[str]) -> GenerateConfig:
     """key=value arguments over the structured config: unknown keys and bad types are errors."""
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
+    from tracepolicy.data.cli_args import parse_key_values
 
-    bad = [a for a in argv if "=" not in a]
-    if bad:
-        raise SystemExit(f"generate: expected key=value arguments, got {bad}")
-    try:
-        merged = OmegaConf.merge(OmegaConf.structured(GenerateConfig), OmegaConf.from_dotlist(argv))
-        return GenerateConfig(**OmegaConf.to_container(merged))
-    except OmegaConfBaseException as e:
-        raise SystemExit(f"generate: bad argument: {e}") from None
+    return parse_key_values("generate", GenerateConfig, argv)
 
 
 def main(argv: list[str]) -> int:
-    if argv and argv[0] in ("-h", "--help"):
-        print(__doc__)
-        print("arguments (key=value):", ", ".join(GenerateConfig.__dataclass_fields__))
+    from tracepolicy.data.cli_args import help_text, wants_help
+
+    if wants_help(argv):
+        print(help_text("generate", __doc__, GenerateConfig))
         return 0
     cfg = parse_config(argv)
     table = coverage(cfg) if cfg.coverage_only else generate(cfg)

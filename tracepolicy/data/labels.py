@@ -878,12 +878,13 @@ def summarize_checks(checks: list[LabelCheck]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from omegaconf import OmegaConf
+    from tracepolicy.data.cli_args import help_text, parse_key_values, wants_help
 
-    cfg = OmegaConf.merge(
-        OmegaConf.structured(LabelConfig), OmegaConf.from_dotlist(list(argv or []))
-    )
-    cfg: LabelConfig = OmegaConf.to_object(cfg)
+    argv = list(argv or [])
+    if wants_help(argv):
+        print(help_text("label", LabelConfig.__doc__, LabelConfig))
+        return 0
+    cfg = parse_key_values("label", LabelConfig, argv)
     all_checks = []
     for path in demo_files(cfg):
         sidecar, checks = label_file(

@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# The DP vs DP+trace experiment (issue 6) in the real LIBERO simulator, at a size set by the environment.
+# Every step is a public command and resumable: rerunning skips finished demos, continues training from
+# the last checkpoint and skips finished episodes.
+#
+#   1. scripted-expert demonstrations from init states DEMO_INITS (kept apart from the evaluation's
+#      init states FIRST_EVAL_INIT .. FIRST_EVAL_INIT+EPISODES-1, so no arm is tested on a training scene)
+#   2. ground-truth trace labels (sidecar files)
+#   3. DP (trace=none) and DP+trace (trace=tokens): same data, seed and budget; trained side by side with
+#      one thread each (on 2 cores this beats running them one after the other with two threads each)
+#   4. the learned planner (image + instruction -> 8 points) on the same demos' trace labels
+#   5. closed loop on the same init states and seeds: DP; DP+trace with the oracle planner; DP+trace with
+#      the learned planner
+#   6. the comparison (markdown, JSON, bar chart) in $OUT/compare
+#
+# scripts/main.sh runs this with its short defaults; README "Results" lists the sizes that were run.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export MUJOCO_GL=${MUJOCO_GL:-egl} WANDB_MODE=${WANDB_MODE:-offline} HF_HUB_OFFLINE=1
+PY=.venv/bin/python
+
+SUITE=${SUITE:-libero_goal}
+TASKS=${TASKS:-[1,8]}
+DEMOS=${DEMOS:-10}
+DEMO_INITS=${DEMO_INITS:-[10,11,12,13,14,15,16,17,18,19,20,21,22,23,24,25,26,27,28,29]}
+STEPS=${STEPS:-800}
+BATCH=${BATCH:-32}
+EPISODES=${EPISODES:-5}
+FIRST_EVAL_INIT=${FIRST_EVAL_INIT:-0}
+PLANNER_STEPS=${PLANNER_STEPS:-1000}
+NUM_ENVS=${NUM_ENVS:-2}
+OUT=${OUT:-runs/main}
+DATA_DIR=${TRACEPOLICY_CACHE:-$HOME/.cache/tracepolicy}/datasets/$SUITE
+mkdir -p "$OUT"
+
+# Evaluation init states must not be demo init states (a demo's scene would be a training example).
+$PY - "$DEMO_INITS" "$FIRST_EVAL_INIT" "$EPISODES" <<'EOF'
+import json, sys
+demo, first, n = set(json.loads(sys.argv[1])), int(sys.argv[2]), int(sys.argv[3])
+both = sorted(demo & set(range(first, first + n)))
+if both:
+    sys.exit(f"experiment: DEMO_INITS and the evaluation init states overlap at {both}")
+EOF
+
+DATA="suite=$SUITE suite.tasks=$TASKS data.demos_per_task=$DEMOS data.render_resolution=64 data.render_profile=fast"
+TRAIN="$DATA preset=cpu steps=$STEPS batch_size=$BATCH save_every=200 log_every=50 resume=true num_threads=1"
+EVAL="suite=$SUITE tasks=$TASKS episodes_per_task=$EPISODES first_init_state=$FIRST_EVAL_INIT num_envs=$NUM_ENVS videos_per_task=1"
+
+$PY -m tracepolicy.data generate suite="$SUITE" "tasks=$TASKS" demos_per_task="$DEMOS" \
+    "init_states=$DEMO_INITS" resolution=64 render_profile=fast workers=2
+$PY -m tracepolicy.data label path="$DATA_DIR"
+
+# Both arms at once, one thread each; a failure of either stops the script.
+$PY train.py $TRAIN trace=none output_dir="$OUT/train_dp" > "$OUT/train_dp.log" 2>&1 &
+dp=$!
+$PY train.py $TRAIN trace=tokens output_dir="$OUT/train_dp_trace" > "$OUT/train_dp_trace.log" 2>&1 &
+dpt=$!
+echo "training DP and DP+trace ($STEPS steps each); progress: tail -f $OUT/train_dp*.log"
+wait $dp || { echo "DP training failed: $OUT/train_dp.log" >&2; tail -20 "$OUT/train_dp.log" >&2; exit 1; }
+wait $dpt || { echo "DP+trace training failed: $OUT/train_dp_trace.log" >&2; tail -20 "$OUT/train_dp_trace.log" >&2; exit 1; }
+
+$PY -m tracepolicy.planners.learned train --data "$DATA_DIR" --out "$OUT/planner" --steps "$PLANNER_STEPS" --threads 2
+$PY eval.py checkpoint="$OUT/train_dp" $EVAL label=DP out_dir="$OUT/eval_dp"
+$PY eval.py checkpoint="$OUT/train_dp_trace" planner=oracle $EVAL label=DP+oracle out_dir="$OUT/eval_dp_trace"
+$PY eval.py checkpoint="$OUT/train_dp_trace" planner=learned planner.checkpoint="$OUT/planner" $EVAL \
+    label=DP+learned out_dir="$OUT/eval_dp_learned"
+$PY -m tracepolicy.eval compare "$OUT/eval_dp" "$OUT/eval_dp_trace" "$OUT/eval_dp_learned" \
+    --labels DP DP+oracle DP+learned --out "$OUT/compare"
+cat "$OUT/compare/compare.md"
