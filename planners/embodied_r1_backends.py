@@ -185,8 +185,27 @@ class ChatCompletionsClient:
         self._http.close()
 
 
+# Settings of the HTTP client that the one planner config (configs/planner/embodied_r1.yaml) passes to
+# either backend: they mean nothing in-process and are ignored here.
+HTTP_ONLY_SETTINGS = frozenset(
+    {
+        "base_url",
+        "api_key",
+        "connect_timeout_s",
+        "max_retries",
+        "retry_backoff_s",
+        "retry_on_timeout",
+        "max_concurrency",
+    }
+)
+
+
 class TransformersBackend:
-    """Embodied-R1 (a Qwen2.5-VL) in-process. Needs the optional extra: `pip install transformers accelerate`."""
+    """Embodied-R1 (a Qwen2.5-VL) in-process. Needs the optional extra: `pip install -e '.[vlm]'`.
+
+    `model` is a hub id or a local folder (weights, processor, chat template). `timeout_s` bounds one
+    generation (transformers' `max_time`); an answer that took longer is a `PlannerTimeout`, as with HTTP.
+    """
 
     def __init__(
         self,
@@ -196,23 +215,30 @@ class TransformersBackend:
         max_tokens: int = 2048,
         repetition_penalty: float = 1.05,
         pixels: int = 504 * 504,
+        timeout_s: float | None = None,
+        **http_settings: Any,
     ):
+        unknown = sorted(set(http_settings) - HTTP_ONLY_SETTINGS)
+        if unknown:
+            raise TypeError(f"TransformersBackend got unexpected settings {unknown}")
         try:
             import torch
             from transformers import AutoProcessor, Qwen2_5_VLForConditionalGeneration
         except ImportError as exc:
             raise ImportError(
                 "the 'transformers' backend of the Embodied-R1 planner needs the optional extra: "
-                "pip install 'transformers>=4.49' accelerate (or use backend=http with a vLLM server)"
+                "pip install -e '.[vlm]' (transformers>=5.4,<5.6 and accelerate), "
+                "or use backend=http with a vLLM server"
             ) from exc
         self.model_name = model
         self.max_tokens = max_tokens
         self.repetition_penalty = repetition_penalty
         self.pixels = pixels
+        self.timeout_s = timeout_s
         self._lock = threading.Lock()  # one generate at a time on one model
         self.processor = AutoProcessor.from_pretrained(model, min_pixels=pixels, max_pixels=pixels)
         self.model = Qwen2_5_VLForConditionalGeneration.from_pretrained(
-            model, torch_dtype=getattr(torch, dtype), device_map=device_map
+            model, dtype=getattr(torch, dtype), device_map=device_map
         )
         self.model.eval()
 
@@ -245,13 +271,21 @@ class TransformersBackend:
             )
         inputs = inputs.to(self.model.device)
         with self._lock, torch.inference_mode():
+            start = time.perf_counter()
             out = self.model.generate(
                 **inputs,
                 do_sample=False,
                 repetition_penalty=self.repetition_penalty,
                 max_new_tokens=self.max_tokens,
+                max_time=self.timeout_s,
             )
+            elapsed = time.perf_counter() - start
         new_tokens = out[:, inputs["input_ids"].shape[1] :]
+        if self.timeout_s is not None and elapsed > self.timeout_s:
+            raise PlannerTimeout(
+                f"{self.model_name}: generation took {elapsed:.2f} s, over timeout_s={self.timeout_s} "
+                f"(stopped after {new_tokens.shape[1]} new tokens)"
+            )
         answer = self.processor.batch_decode(new_tokens, skip_special_tokens=True)[0]
         finish = "length" if new_tokens.shape[1] >= self.max_tokens else "stop"
         return Completion(answer, finish, 1, {"completion_tokens": int(new_tokens.shape[1])})

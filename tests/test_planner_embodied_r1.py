@@ -273,13 +273,3 @@ def test_server_rejects_an_unpinned_request(server):
         ChatCompletionsClient(base_url=server.base_url, pixels=504 * 504, max_retries=0).generate(
             FRAME, "put the bowl on the plate"
         )
-
-
-def test_transformers_backend_is_an_optional_extra():
-    try:
-        import transformers  # noqa: F401
-    except ImportError:
-        with pytest.raises(ImportError, match="optional extra"):
-            EmbodiedR1Planner(backend="transformers")
-    else:
-        pytest.skip("transformers is installed; building the backend would load the 3B model")

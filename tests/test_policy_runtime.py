@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 from safetensors.torch import load_file, save_file
 from test_policy_model import INSTRUCTIONS, STATS, make_batch, tiny_config
@@ -107,14 +106,3 @@ def test_traced_sampling_matches_eager_sampling_and_follows_weight_updates():
         for p in policy.unet.parameters():
             p.mul_(1.1)
     torch.testing.assert_close(chunk(True), chunk(False), rtol=0, atol=1e-5)
-
-
-def test_sentence_language_without_an_encoder_says_what_to_install():
-    try:
-        import sentence_transformers  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        pytest.skip("a sentence encoder is installed")
-    with pytest.raises(ImportError, match="sentence-transformers"):
-        TracePolicy(tiny_config(language="sentence"), STATS)

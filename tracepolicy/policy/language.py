@@ -4,9 +4,17 @@
 the vocabulary, computed once at construction and stored as a buffer (so a checkpoint evaluates without
 the encoder), followed by a trainable projection. The sentence encoder is optional: it is imported only
 for `language="sentence"` and a clear error says what to install.
+
+Loading a checkpoint builds the policy from its config first, which asks for the encoder again. When the
+encoder cannot be had there (not installed, the model not on disk and no hub), construction still succeeds
+with the vectors pending: the checkpoint's weights then supply them (and the projection's input width),
+and a module whose vectors never arrived raises the encoder's error on first use (a fresh policy in
+training, say), so nothing runs on missing vectors.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import torch
 from torch import Tensor, nn
@@ -34,9 +42,49 @@ class InstructionEncoder(nn.Module):
         if mode == "learned":
             self.embedding = nn.Embedding(len(self.instructions), dim)
         elif mode == "sentence":
-            vectors = _sentence_embeddings(sentence_model, self.instructions)
+            self.sentence_model = sentence_model
+            self._encoder_error: Exception | None = None
+            try:
+                vectors = _sentence_embeddings(sentence_model, self.instructions)
+            except (ImportError, OSError) as err:  # OSError: model neither on disk nor reachable
+                self._encoder_error = err
+                vectors = torch.zeros(len(self.instructions), 0)
             self.register_buffer("sentence_vectors", vectors)
-            self.projection = nn.Linear(vectors.shape[1], dim)
+            # Pending vectors: a 0-wide placeholder projection, nothing to initialise.
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", "Initializing zero-element tensors")
+                self.projection = nn.Linear(vectors.shape[1], dim)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Runs before the children load: a checkpoint's vectors fix the projection's input width.
+        key = prefix + "sentence_vectors"
+        if self.mode == "sentence" and key in state_dict and state_dict[key].ndim == 2:
+            vectors = state_dict[key]
+            if vectors.shape != self.sentence_vectors.shape:
+                self.sentence_vectors = torch.zeros(
+                    vectors.shape,
+                    dtype=self.sentence_vectors.dtype,
+                    device=self.sentence_vectors.device,
+                )
+            if self.projection.in_features != vectors.shape[1]:
+                weight = self.projection.weight
+                self.projection = nn.Linear(
+                    vectors.shape[1], self.dim, device=weight.device, dtype=weight.dtype
+                )
+            if vectors.shape[1] > 0:  # a policy saved with its vectors still pending brings none
+                self._encoder_error = None
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _check_vectors(self) -> None:
+        err = self._encoder_error
+        if err is None:
+            return
+        if isinstance(err, ImportError):
+            raise ImportError(str(err)) from err
+        raise OSError(
+            f"PolicyConfig.sentence_model={self.sentence_model!r} could not be loaded, and no checkpoint "
+            f"supplied the instruction vectors: {err}"
+        ) from err
 
     def indices(self, instructions: list[str], device: torch.device) -> Tensor:
         ids = []
@@ -56,4 +104,5 @@ class InstructionEncoder(nn.Module):
         ids = self.indices(list(instructions), device)
         if self.mode == "learned":
             return self.embedding(ids)
+        self._check_vectors()
         return self.projection(self.sentence_vectors[ids])
