@@ -32,8 +32,11 @@ def _unit(v) -> np.ndarray:
     return v / (np.linalg.norm(v) + 1e-9)
 
 
-def object_grasp(scene: Scene, body: str, category: str, rng: np.random.Generator) -> Grasp:
-    """A randomised grasp for a movable object, from its collision geometry in its own frame."""
+def object_grasp(
+    scene: Scene, body: str, category: str, rng: np.random.Generator, toward=None
+) -> Grasp:
+    """A randomised grasp for a movable object, from its collision geometry in its own frame.
+    `toward` (a horizontal direction) picks the side of the rim a dish is taken by."""
     box = scene.body_frame_box(body)
     pos, mat = scene.body_pos(body), scene.body_mat(body)
     centre = pos + mat @ box.center
@@ -41,7 +44,8 @@ def object_grasp(scene: Scene, body: str, category: str, rng: np.random.Generato
     top, bottom = world.hi[2], world.lo[2]
     if is_rim_object(category):
         # The rim nearest +y world proved reachable and keeps the bowl level when set down.
-        angle = np.pi / 2 + rng.uniform(-0.35, 0.35)
+        base = np.pi / 2 if toward is None else float(np.arctan2(toward[1], toward[0]))
+        angle = base + rng.uniform(-0.35, 0.35)
         radial = np.array([np.cos(angle), np.sin(angle)])
         radius = min(box.half[0], box.half[1])
         xy = centre[:2] + radial * (radius - rng.uniform(0.004, 0.008))

@@ -80,15 +80,26 @@ def side_orientation(scene: Scene, pointing: np.ndarray, tilt: float = 0.0) -> n
 
 
 def move_to(
-    ctx: SkillContext, target, tol: float = 0.01, max_steps: int = 80, speed: float | None = None
+    ctx: SkillContext,
+    target,
+    tol: float = 0.01,
+    max_steps: int = 80,
+    speed: float | None = None,
+    settle: int = 0,
 ) -> Skill:
+    """Go to `target`; with `settle` > 0 also stop once the hand has been blocked (moved < 1 mm)
+    for that many steps, e.g. fingertips resting on the table."""
     target = np.asarray(target, dtype=float)
+    trail = []
     for _ in range(max_steps):
         if (
             np.linalg.norm(target - ctx.scene.eef_pos) < tol
             and np.linalg.norm(ctx.rotation_error()) < 0.08
         ):
             return True
+        trail.append(ctx.scene.eef_pos)
+        if settle and len(trail) > settle and np.linalg.norm(trail[-1] - trail[-1 - settle]) < 1e-3:
+            return False
         yield ctx.action(target, speed)
     return bool(np.linalg.norm(target - ctx.scene.eef_pos) < 2 * tol)
 
@@ -103,8 +114,9 @@ def hold(ctx: SkillContext, steps: int, gripper: float | None = None) -> Skill:
     return True
 
 
-def grasp(ctx: SkillContext, g: Grasp, body: str, approach: float = 0.08) -> Skill:
-    """Open, come down over the grasp point, close; True if the fingers hold `body`."""
+def grasp(ctx: SkillContext, g: Grasp, body: str, approach: float = 0.08, settle: int = 0) -> Skill:
+    """Open, come down over the grasp point, close; True if the fingers hold `body`.
+    `settle`: close once the descent has been blocked that many steps (see `move_to`)."""
     scene = ctx.scene
     ctx.orientation = None
     ctx.yaw = yaw_for_fingers(g.finger_dir)
@@ -114,7 +126,9 @@ def grasp(ctx: SkillContext, g: Grasp, body: str, approach: float = 0.08) -> Ski
     if scene.eef_pos[2] < above[2] - 0.02:
         yield from move_to(ctx, [*scene.eef_pos[:2], above[2]], tol=0.02, max_steps=40)
     yield from move_to(ctx, above, tol=0.015, max_steps=80)
-    yield from move_to(ctx, g.pos, tol=0.006, max_steps=50, speed=min(ctx.speed, 0.6))
+    yield from move_to(
+        ctx, g.pos, tol=0.006, max_steps=50, speed=min(ctx.speed, 0.6), settle=settle
+    )
     yield from hold(ctx, 12, CLOSE)
     return scene.gripper_touches(body) and scene.gripper_opening > 0.004
 
