@@ -49,8 +49,8 @@ class DataConfig:
     demos_per_task: int = 50
     max_demos_per_task: int | None = None  # train on the first N demos of each file only
     generate: bool = True  # generate + label missing demo files (real simulator)
-    # A task whose scripted expert cannot make demos_per_task successes (libero_goal task 5, the plate push,
-    # today) is trained on with the demos there are, or left out when there are none, with a warning;
+    # A task whose scripted expert cannot make demos_per_task successes (an expert below 100% on too few init
+    # states) is trained on with the demos there are, or left out when there are none, with a warning;
     # false makes that an error instead.
     allow_short: bool = True
     render_resolution: int = 128  # resolution of generated demos (the policy resizes)
