@@ -1,5 +1,5 @@
 """Turning a resolved eval config (configs/eval.yaml) into an evaluation or a sweep, and the
-`python -m tracepolicy.eval` commands (compare, report)."""
+`python -m tracepolicy.eval` commands (compare, report, trace-use)."""
 
 from __future__ import annotations
 
@@ -166,6 +166,16 @@ def main(argv: list[str] | None = None) -> int:
         "report", help="rebuild summary.json/results.md of a run from its episodes.jsonl"
     )
     r.add_argument("run")
+    t = sub.add_parser(
+        "trace-use",
+        help="open-loop action error on held-out demos with the own vs a swapped trace",
+    )
+    t.add_argument("checkpoints", nargs="+", help="run folders or checkpoints")
+    t.add_argument("--data", required=True, help="folder of held-out *_demo.hdf5 files, labelled")
+    t.add_argument("--samples", type=int, default=256)
+    t.add_argument(
+        "--out", default=None, help="folder for trace_use.json/.md (default: print only)"
+    )
     args = parser.parse_args(argv)
 
     if args.command == "compare":
@@ -188,5 +198,13 @@ def main(argv: list[str] | None = None) -> int:
             folder, read_json(folder / "run.json"), EpisodeLog(folder / "episodes.jsonl").records()
         )
         print(json.dumps(summary["suites"], indent=2))
+        return 0
+    if args.command == "trace-use":
+        from .trace_use import markdown, trace_use, write
+
+        result = trace_use(args.checkpoints, args.data, args.samples)
+        print(markdown(result))
+        if args.out:
+            write(result, args.out)
         return 0
     return 2

@@ -1,0 +1,82 @@
+"""`python -m tracepolicy.eval trace-use`: open-loop action error with the own vs a swapped trace."""
+
+import json
+
+import pytest
+import torch
+from tracepolicy.envs.libero import get_task
+
+from tracepolicy.eval.cli import main
+from tracepolicy.eval.trace_use import trace_use
+from tracepolicy.policy import PolicyConfig, TracePolicy
+from tracepolicy.training.checkpoint import save_checkpoint
+from tracepolicy.training.fixtures import write_tiny_suite
+
+TASKS = (0, 1)
+STATS = {
+    "action": {"min": [-1.0] * 7, "max": [1.0] * 7},
+    "state": {"min": [-1.0] * 8, "max": [1.0] * 8},
+}
+
+
+def _checkpoint(root, trace_mode):
+    torch.manual_seed(0)
+    cfg = PolicyConfig.preset(
+        "smoke",
+        trace_mode=trace_mode,
+        instructions=[get_task("libero_goal", t).language for t in TASKS],
+        num_inference_steps=2,
+    )
+    env = {"suite": "libero_goal", "trace_schedule": {"requery_every": None}}
+    save_checkpoint(root, 1, TracePolicy(cfg, STATS), {"env": env, "train": {}}, STATS)
+    return str(root)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("trace_use")
+    write_tiny_suite(tmp / "data", tasks=TASKS, demos_per_task=2, size=32)
+    return tmp, _checkpoint(tmp / "dp", "none"), _checkpoint(tmp / "dpt", "tokens")
+
+
+def test_trace_policy_is_scored_with_both_traces_and_dp_with_one(setup):
+    tmp, dp, dpt = setup
+    result = trace_use([dp, dpt], str(tmp / "data"), samples=16)
+    assert set(result[dp]) == {"trace_mode", "samples", "mse_true_trace"}
+    r = result[dpt]
+    assert r["samples"] == 16 and r["mse_true_trace"] > 0
+    # The same diffusion noise in both passes: a differing error is the trace's effect, and an
+    # untrained trace policy's actions do depend on the trace.
+    assert r["mse_swapped_trace"] != r["mse_true_trace"]
+    assert r["swapped_over_true"] == pytest.approx(r["mse_swapped_trace"] / r["mse_true_trace"])
+    assert trace_use([dpt], str(tmp / "data"), samples=16)[dpt] == r  # deterministic
+
+
+def test_cli_writes_json_and_markdown(setup, tmp_path, capsys):
+    tmp, dp, dpt = setup
+    assert (
+        main(
+            [
+                "trace-use",
+                dp,
+                dpt,
+                "--data",
+                str(tmp / "data"),
+                "--samples",
+                "8",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
+    result = json.loads((tmp_path / "trace_use.json").read_text())
+    assert set(result) == {dp, dpt}
+    assert "| tokens | 8 |" in (tmp_path / "trace_use.md").read_text()
+    assert "swapped trace" in capsys.readouterr().out
+
+
+def test_a_folder_without_demos_is_named(tmp_path, setup):
+    _, dp, _ = setup
+    with pytest.raises(FileNotFoundError, match=str(tmp_path)):
+        trace_use([dp], str(tmp_path))

@@ -1,0 +1,104 @@
+"""Does a trained policy use its trace? Open-loop action error on held-out demos, true vs swapped traces.
+
+Closed-loop success mixes many effects; this isolates one. For each checkpoint, DDIM-sample the executed
+action chunk at random frames of demos it was not trained on, and compare with the demo's actions: once with
+the frame's own trace label, once with the trace of another frame of the batch (mostly another task's). A
+policy that relies on the trace gets clearly worse with the swapped trace; equal errors mean it learned to
+ignore it. The sampling noise is seeded identically for both, so the difference is the trace's effect alone.
+
+    python -m tracepolicy.eval trace-use runs/exp/train_dp runs/exp/train_dp_trace --data HELD_OUT_DIR
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def chunk_errors(
+    policy, dataset, indices: np.ndarray, swap: bool, batch_size: int = 32
+) -> np.ndarray:
+    """Mean squared error (raw action units) of each sample's executed chunk."""
+    cfg = policy.cfg
+    start = cfg.n_obs_steps - 1
+    errors = []
+    for i in range(0, len(indices), batch_size):
+        batch = dataset.get_batch(list(indices[i : i + batch_size]))
+        if swap:  # every sample gets its neighbour's trace
+            order = torch.roll(torch.arange(len(batch["trace"])), 1)
+            batch = dict(
+                batch, trace=batch["trace"][order], trace_valid=batch["trace_valid"][order]
+            )
+        target = batch["action"][:, start : start + cfg.n_action_steps]
+        torch.manual_seed(i)  # the same diffusion noise for the true and the swapped pass
+        with torch.inference_mode():
+            pred = policy.predict_action_chunk(batch)
+        errors.append((pred - target).square().mean(dim=(1, 2)).numpy())
+    return np.concatenate(errors)
+
+
+def trace_use(
+    checkpoints: Sequence[str], data: str, samples: int = 256, seed: int = 0
+) -> dict[str, dict]:
+    from tracepolicy.training.checkpoint import load_policy
+    from tracepolicy.training.dataset import DemoDataset
+
+    from .deps import checkpoint_env
+
+    files = sorted(Path(data).glob("*_demo.hdf5"))
+    if not files:
+        raise FileNotFoundError(f"trace-use: no *_demo.hdf5 files in {data}")
+    out = {}
+    for ckpt in checkpoints:
+        policy = load_policy(ckpt).eval()
+        cfg = policy.cfg
+        dataset = DemoDataset(
+            files,
+            cameras=list(cfg.cameras),
+            image_size=cfg.image_size,
+            n_obs_steps=cfg.n_obs_steps,
+            horizon=cfg.horizon,
+            # the labels of the schedule the policy was trained on (single query or every K steps)
+            requery_every=(checkpoint_env(ckpt).get("trace_schedule") or {}).get("requery_every"),
+            require_traces=cfg.trace_mode != "none",
+            progress=False,
+        )
+        rng = np.random.default_rng(seed)
+        idx = rng.choice(len(dataset), size=min(samples, len(dataset)), replace=False)
+        row = {"trace_mode": cfg.trace_mode, "samples": int(len(idx))}
+        row["mse_true_trace"] = float(chunk_errors(policy, dataset, idx, swap=False).mean())
+        if cfg.trace_mode != "none":
+            row["mse_swapped_trace"] = float(chunk_errors(policy, dataset, idx, swap=True).mean())
+            row["swapped_over_true"] = row["mse_swapped_trace"] / row["mse_true_trace"]
+        out[str(ckpt)] = row
+    return out
+
+
+def markdown(result: dict[str, dict]) -> str:
+    lines = [
+        "| checkpoint | trace | samples | action MSE, own trace | action MSE, swapped trace | ratio |",
+        "| --- | --- | ---: | ---: | ---: | ---: |",
+    ]
+    for ckpt, r in result.items():
+        swapped = f"{r['mse_swapped_trace']:.5f}" if "mse_swapped_trace" in r else "-"
+        ratio = f"{r['swapped_over_true']:.3f}" if "swapped_over_true" in r else "-"
+        lines.append(
+            f"| {ckpt} | {r['trace_mode']} | {r['samples']} | {r['mse_true_trace']:.5f} | {swapped} | {ratio} |"
+        )
+    return "\n".join(lines)
+
+
+def write(result: dict[str, dict], out: str | Path) -> None:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in (
+        ("trace_use.json", json.dumps(result, indent=2)),
+        ("trace_use.md", markdown(result)),
+    ):
+        tmp = out / (name + ".partial")
+        tmp.write_text(text + "\n")
+        tmp.replace(out / name)
