@@ -71,7 +71,13 @@ def test_generate_two_demos_replay_and_resume(tmp_path):
     # Replaying `states` in a fresh env reproduces the stored frames and ends in success.
     env = LiberoEnv("libero_goal", 8, cameras=("agentview",), resolution=32, render_profile="fast")
     try:
-        env.reset(options={"init_state_id": int(demo.attrs["init_state_id"])})
+        obs, _ = env.reset(options={"init_state_id": int(demo.attrs["init_state_id"])})
+        # What a policy sees at step 0 of an evaluation from this init state is the demo's first frame.
+        np.testing.assert_array_equal(obs["images"]["agentview"], demo.obs["agentview_rgb"][0])
+        first_state = np.concatenate(
+            [demo.obs[k][0] for k in ("ee_pos", "ee_ori", "gripper_states")]
+        )
+        np.testing.assert_allclose(obs["state"], first_state, atol=1e-3)
         for t in (0, T // 2, T - 1):
             env.set_sim_state(demo.states[t])
             np.testing.assert_array_equal(
