@@ -52,21 +52,25 @@ def trace_use(
     files = sorted(Path(data).glob("*_demo.hdf5"))
     if not files:
         raise FileNotFoundError(f"trace-use: no *_demo.hdf5 files in {data}")
-    out = {}
+    out, datasets = {}, {}
     for ckpt in checkpoints:
         policy = load_policy(ckpt).eval()
         cfg = policy.cfg
-        dataset = DemoDataset(
-            files,
-            cameras=list(cfg.cameras),
+        layout = dict(
+            cameras=tuple(cfg.cameras),
             image_size=cfg.image_size,
             n_obs_steps=cfg.n_obs_steps,
             horizon=cfg.horizon,
             # the labels of the schedule the policy was trained on (single query or every K steps)
             requery_every=(checkpoint_env(ckpt).get("trace_schedule") or {}).get("requery_every"),
             require_traces=cfg.trace_mode != "none",
-            progress=False,
         )
+        key = tuple(layout.items())
+        if key not in datasets:  # checkpoints of one experiment share the frames: load them once
+            datasets[key] = DemoDataset(
+                files, **dict(layout, cameras=list(layout["cameras"])), progress=False
+            )
+        dataset = datasets[key]
         rng = np.random.default_rng(seed)
         idx = rng.choice(len(dataset), size=min(samples, len(dataset)), replace=False)
         row = {"trace_mode": cfg.trace_mode, "samples": int(len(idx))}

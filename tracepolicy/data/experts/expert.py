@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from . import push, skills
-from .affordances import Grasp, handle_grasp, is_rim_object, object_grasp
+from .affordances import Grasp, _unit, handle_grasp, is_rim_object, object_grasp
 from .plan import Stage, _articulated_object, articulation_is, plan_task
 from .scene import Scene
 from .skills import CLOSE, FINGERTIP_BELOW_GRIP, OPEN, SkillContext
@@ -20,11 +20,6 @@ from .skills import CLOSE, FINGERTIP_BELOW_GRIP, OPEN, SkillContext
 HOVER = 0.003  # a towed dish's held side is raised this much: less drag on the table
 TOW_LOOKAHEAD = 0.05  # the rim side held faces the route this far ahead
 PUSHER_HALF_WIDTH = 0.012  # closed fingers, from the grip site to their face
-
-
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, dtype=float)[:2]
-    return v / (np.linalg.norm(v) + 1e-9)
 
 
 class ScriptedExpert:
