@@ -97,6 +97,34 @@ def test_instruction_conditions_the_action_and_unknown_ones_are_named():
         predict(policy, dict(batch, instruction=["pick up the wine", INSTRUCTIONS[0]]))
 
 
+def test_language_dropout_acts_in_training_only():
+    torch.manual_seed(0)
+    policy = TracePolicy(tiny_config(trace_mode="tokens", language_dropout=0.5), STATS)
+    batch = make_batch(policy.cfg, 64)
+    dim = policy.language.dim
+    # Training: about half the rows carry the learned no-instruction vector instead of the instruction.
+    with torch.no_grad():
+        policy.no_instruction.fill_(3.0)  # distinct from any instruction embedding
+    policy.train()
+    language = policy.global_condition(batch)[:, -dim:]
+    dropped = (language == 3.0).all(dim=1)
+    assert 16 < int(dropped.sum()) < 48
+    expected = policy.language(batch["instruction"], policy.device)
+    assert torch.equal(language[~dropped], expected[~dropped])
+    # Evaluation always sees the instruction, and the vector is trained through the loss.
+    policy.eval()
+    assert torch.equal(policy.global_condition(batch)[:, -dim:], expected)
+    policy.train()
+    policy.compute_loss(batch).backward()
+    assert policy.no_instruction.grad.abs().sum() > 0
+    # Without dropout the checkpoint keys are those of earlier versions.
+    assert "no_instruction" not in TracePolicy(tiny_config(), STATS).state_dict()
+    with pytest.raises(ValueError, match="language_dropout=1.0"):
+        tiny_config(language_dropout=1.0)
+    with pytest.raises(ValueError, match="language_dropout=0.5"):
+        tiny_config(language="none", language_dropout=0.5)
+
+
 @pytest.mark.parametrize("random_crop", [True, False])
 def test_raster_stays_aligned_with_the_cropped_image(random_crop):
     cfg = tiny_config(trace_mode="raster", image_size=32, crop_ratio=0.75, trace_raster_channels=2)

@@ -94,6 +94,11 @@ class PolicyConfig:
     language: str = "learned"
     instructions: list[str] = field(default_factory=list)
     sentence_model: str = "sentence-transformers/all-MiniLM-L6-v2"
+    # Training only: the probability that a sample's instruction is replaced by a learned "no
+    # instruction" vector. With language present, a trace that names the same goal is redundant and
+    # the policy learns to ignore it (measured: `python -m tracepolicy.eval trace-use`); dropping the
+    # instruction sometimes makes the trace carry the task. Evaluation always sees the instruction.
+    language_dropout: float = 0.0
 
     # Diffusion.
     num_train_timesteps: int = 100
@@ -124,6 +129,10 @@ class PolicyConfig:
             fail("language", self.language, f"one of {LANGUAGE_MODES}")
         if self.language != "none" and not self.instructions:
             fail("instructions", self.instructions, "the instruction vocabulary (non-empty list)")
+        if not 0.0 <= self.language_dropout < 1.0:
+            fail("language_dropout", self.language_dropout, "a probability in [0, 1)")
+        if self.language_dropout > 0 and self.language == "none":
+            fail("language_dropout", self.language_dropout, "0 when language='none'")
         if len(set(self.instructions)) != len(self.instructions):
             fail("instructions", self.instructions, "distinct instructions")
         if self.beta_schedule not in BETA_SCHEDULES:

@@ -61,6 +61,10 @@ class TracePolicy(nn.Module):
         self.language = InstructionEncoder(
             cfg.language, cfg.instructions, cfg.condition_dim, cfg.sentence_model
         )
+        # Created only when used, so checkpoints trained without dropout keep their exact keys.
+        self.no_instruction = (
+            nn.Parameter(torch.zeros(self.language.dim)) if cfg.language_dropout > 0 else None
+        )
         per_step = cfg.state_dim + len(cfg.cameras) * cfg.encoder_feature_dim
         global_cond_dim = cfg.n_obs_steps * per_step + self.language.dim
         if self.trace_tokens is not None:
@@ -173,7 +177,11 @@ class TracePolicy(nn.Module):
         if self.language.mode != "none":
             if "instruction" not in batch:
                 raise KeyError("batch['instruction']: missing (a list of B instruction strings)")
-            parts.append(self.language(list(batch["instruction"]), self.device))
+            language = self.language(list(batch["instruction"]), self.device)
+            if self.training and self.no_instruction is not None:
+                dropped = torch.rand(b, device=language.device) < cfg.language_dropout
+                language = torch.where(dropped[:, None], self.no_instruction, language)
+            parts.append(language)
         return torch.cat(parts, dim=-1)
 
     # ----- training -----
