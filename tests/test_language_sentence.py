@@ -18,6 +18,7 @@ from test_policy_model import STATS, make_batch, tiny_config
 from transformers import BertConfig, BertModel, BertTokenizer
 
 from tracepolicy.policy import TracePolicy
+from tracepolicy.policy import language as language_module
 from tracepolicy.training.checkpoint import load_policy, save_checkpoint
 
 # Real LIBERO instructions (goal, spatial, object, libero_10); two differ only in the landmark named.
@@ -122,7 +123,14 @@ def test_checkpoint_evaluates_without_the_encoder(encoder_dir, tmp_path, monkeyp
         shutil.rmtree(model_dir)
     if without == "package":  # as if sentence-transformers were not installed
         monkeypatch.setitem(sys.modules, "sentence_transformers", None)
+    # Loading never asks the encoder (an unreachable hub id would otherwise cost minutes of retries).
+    encoded = []
+    real = language_module._sentence_embeddings
+    monkeypatch.setattr(
+        language_module, "_sentence_embeddings", lambda *a: encoded.append(a) or real(*a)
+    )
     loaded = load_policy(tmp_path / "run")
+    assert encoded == []
     assert loaded.cfg.language == "sentence" and loaded.cfg.sentence_model == str(model_dir)
     assert torch.equal(loaded.language.sentence_vectors, policy.language.sentence_vectors)
     assert torch.equal(predict(loaded, batch), expected)

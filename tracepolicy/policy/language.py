@@ -5,11 +5,12 @@ the vocabulary, computed once at construction and stored as a buffer (so a check
 the encoder), followed by a trainable projection. The sentence encoder is optional: it is imported only
 for `language="sentence"` and a clear error says what to install.
 
-Loading a checkpoint builds the policy from its config first, which asks for the encoder again. When the
-encoder cannot be had there (not installed, the model not on disk and no hub), construction still succeeds
-with the vectors pending: the checkpoint's weights then supply them (and the projection's input width),
-and a module whose vectors never arrived raises the encoder's error on first use (a fresh policy in
-training, say), so nothing runs on missing vectors.
+Loading a checkpoint builds the module with `encode=False`: the vectors stay pending and the checkpoint's
+weights supply them (and the projection's input width), so loading never touches the encoder (no import,
+no download, no hub retries for a model id that is unreachable). When a fresh module cannot encode (not
+installed, the model not on disk and no hub), construction still succeeds with the vectors pending; a
+module whose vectors never arrived raises the encoder's error on first use (a fresh policy in training,
+say), so nothing runs on missing vectors.
 """
 
 from __future__ import annotations
@@ -33,7 +34,14 @@ def _sentence_embeddings(model_name: str, sentences: list[str]) -> Tensor:
 
 
 class InstructionEncoder(nn.Module):
-    def __init__(self, mode: str, instructions: list[str], dim: int, sentence_model: str = ""):
+    def __init__(
+        self,
+        mode: str,
+        instructions: list[str],
+        dim: int,
+        sentence_model: str = "",
+        encode: bool = True,
+    ):
         super().__init__()
         self.mode = mode
         self.instructions = list(instructions)
@@ -44,11 +52,14 @@ class InstructionEncoder(nn.Module):
         elif mode == "sentence":
             self.sentence_model = sentence_model
             self._encoder_error: Exception | None = None
-            try:
-                vectors = _sentence_embeddings(sentence_model, self.instructions)
-            except (ImportError, OSError) as err:  # OSError: model neither on disk nor reachable
-                self._encoder_error = err
-                vectors = torch.zeros(len(self.instructions), 0)
+            vectors = torch.zeros(len(self.instructions), 0)
+            if not encode:
+                self._encoder_error = OSError("built with encode=False to load a checkpoint")
+            else:
+                try:
+                    vectors = _sentence_embeddings(sentence_model, self.instructions)
+                except (ImportError, OSError) as err:  # OSError: neither on disk nor reachable
+                    self._encoder_error = err
             self.register_buffer("sentence_vectors", vectors)
             # Pending vectors: a 0-wide placeholder projection, nothing to initialise.
             with warnings.catch_warnings():

@@ -34,7 +34,12 @@ from tracepolicy.policy.unet import ConditionalUnet1d
 
 
 class TracePolicy(nn.Module):
-    def __init__(self, cfg: PolicyConfig, stats: Mapping[str, Any] | None = None):
+    def __init__(
+        self,
+        cfg: PolicyConfig,
+        stats: Mapping[str, Any] | None = None,
+        encode_instructions: bool = True,  # False: a checkpoint's weights will supply them
+    ):
         super().__init__()
         self.cfg = cfg
         self.normalizer = MinMaxNormalizer(
@@ -59,7 +64,11 @@ class TracePolicy(nn.Module):
             else None
         )
         self.language = InstructionEncoder(
-            cfg.language, cfg.instructions, cfg.condition_dim, cfg.sentence_model
+            cfg.language,
+            cfg.instructions,
+            cfg.condition_dim,
+            cfg.sentence_model,
+            encode=encode_instructions,
         )
         # Created only when used, so checkpoints trained without dropout keep their exact keys.
         self.no_instruction = (

@@ -181,7 +181,8 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
     ckpt = resolve_checkpoint(path)
     config = read_checkpoint_config(ckpt)
     stats = json.loads((ckpt / "stats.json").read_text())
-    policy = TracePolicy(PolicyConfig.from_dict(config["policy"]), stats)
+    # The saved weights hold the instruction vectors: no sentence encoder is needed (or contacted).
+    policy = TracePolicy(PolicyConfig.from_dict(config["policy"]), stats, encode_instructions=False)
     weights = load_file(str(ckpt / "model.safetensors"))
     missing, unexpected = policy.load_state_dict(weights, strict=False)
     if missing or unexpected:
