@@ -19,11 +19,12 @@ STATS = {
 }
 
 
-def _checkpoint(root, trace_mode):
+def _checkpoint(root, trace_mode, **overrides):
     torch.manual_seed(0)
     cfg = PolicyConfig.preset(
         "smoke",
         trace_mode=trace_mode,
+        **overrides,
         instructions=[get_task("libero_goal", t).language for t in TASKS],
         num_inference_steps=2,
     )
@@ -50,6 +51,20 @@ def test_trace_policy_is_scored_with_both_traces_and_dp_with_one(setup):
     assert r["mse_swapped_trace"] != r["mse_true_trace"]
     assert r["swapped_over_true"] == pytest.approx(r["mse_swapped_trace"] / r["mse_true_trace"])
     assert trace_use([dpt], str(tmp / "data"), samples=16)[dpt] == r  # deterministic
+
+
+def test_a_language_dropout_policy_is_also_scored_on_the_trace_alone(setup):
+    tmp = setup[0]
+    ckpt = _checkpoint(tmp / "dpt_ld", "tokens", language_dropout=0.5)
+    r = trace_use([ckpt], str(tmp / "data"), samples=16)[ckpt]
+    alone = r["no_instruction"]
+    # Another conditioning vector: other actions than with the instruction, and the trace still counts.
+    assert alone["mse_true_trace"] != r["mse_true_trace"]
+    assert alone["mse_swapped_trace"] != alone["mse_true_trace"]
+    assert alone["swapped_over_true"] == pytest.approx(
+        alone["mse_swapped_trace"] / alone["mse_true_trace"]
+    )
+    assert "no_instruction" not in trace_use([setup[2]], str(tmp / "data"), samples=16)[setup[2]]
 
 
 def test_cli_writes_json_and_markdown(setup, tmp_path, capsys):

@@ -114,6 +114,9 @@ def test_language_dropout_acts_in_training_only():
     # Evaluation always sees the instruction, and the vector is trained through the loss.
     policy.eval()
     assert torch.equal(policy.global_condition(batch)[:, -dim:], expected)
+    asked = torch.arange(64) % 2 == 0  # the trace alone, on request
+    language = policy.global_condition(dict(batch, drop_instruction=asked))[:, -dim:]
+    assert (language[asked] == 3.0).all() and torch.equal(language[~asked], expected[~asked])
     policy.train()
     policy.compute_loss(batch).backward()
     assert policy.no_instruction.grad.abs().sum() > 0

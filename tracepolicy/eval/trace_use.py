@@ -20,7 +20,12 @@ import torch
 
 
 def chunk_errors(
-    policy, dataset, indices: np.ndarray, swap: bool, batch_size: int = 32
+    policy,
+    dataset,
+    indices: np.ndarray,
+    swap: bool,
+    batch_size: int = 32,
+    drop_instruction: bool = False,
 ) -> np.ndarray:
     """Mean squared error (raw action units) of each sample's executed chunk."""
     cfg = policy.cfg
@@ -28,6 +33,8 @@ def chunk_errors(
     errors = []
     for i in range(0, len(indices), batch_size):
         batch = dataset.get_batch(list(indices[i : i + batch_size]))
+        if drop_instruction:  # the policy's learned no-instruction vector: the trace alone
+            batch = dict(batch, drop_instruction=torch.ones(len(batch["trace"]), dtype=torch.bool))
         if swap:  # every sample gets its neighbour's trace
             order = torch.roll(torch.arange(len(batch["trace"])), 1)
             batch = dict(
@@ -78,6 +85,14 @@ def trace_use(
         if cfg.trace_mode != "none":
             row["mse_swapped_trace"] = float(chunk_errors(policy, dataset, idx, swap=True).mean())
             row["swapped_over_true"] = row["mse_swapped_trace"] / row["mse_true_trace"]
+        if getattr(policy, "no_instruction", None) is not None:  # trained with language dropout
+            own = chunk_errors(policy, dataset, idx, swap=False, drop_instruction=True).mean()
+            other = chunk_errors(policy, dataset, idx, swap=True, drop_instruction=True).mean()
+            row["no_instruction"] = {
+                "mse_true_trace": float(own),
+                "mse_swapped_trace": float(other),
+                "swapped_over_true": float(other / own),
+            }
         out[str(ckpt)] = row
     return out
 
@@ -93,6 +108,12 @@ def markdown(result: dict[str, dict]) -> str:
         lines.append(
             f"| {ckpt} | {r['trace_mode']} | {r['samples']} | {r['mse_true_trace']:.5f} | {swapped} | {ratio} |"
         )
+        if "no_instruction" in r:  # the same, with the instruction replaced by "no instruction"
+            n = r["no_instruction"]
+            lines.append(
+                f"| {ckpt}, no instruction | {r['trace_mode']} | {r['samples']} | "
+                f"{n['mse_true_trace']:.5f} | {n['mse_swapped_trace']:.5f} | {n['swapped_over_true']:.3f} |"
+            )
     return "\n".join(lines)
 
 

@@ -187,9 +187,15 @@ class TracePolicy(nn.Module):
             if "instruction" not in batch:
                 raise KeyError("batch['instruction']: missing (a list of B instruction strings)")
             language = self.language(list(batch["instruction"]), self.device)
-            if self.training and self.no_instruction is not None:
-                dropped = torch.rand(b, device=language.device) < cfg.language_dropout
-                language = torch.where(dropped[:, None], self.no_instruction, language)
+            if self.no_instruction is not None:
+                # batch["drop_instruction"] (B bools) asks for the trace alone (diagnostics).
+                dropped = batch.get("drop_instruction")
+                if dropped is not None:
+                    dropped = torch.as_tensor(dropped, device=language.device).bool().reshape(b)
+                elif self.training:
+                    dropped = torch.rand(b, device=language.device) < cfg.language_dropout
+                if dropped is not None:
+                    language = torch.where(dropped[:, None], self.no_instruction, language)
             parts.append(language)
         return torch.cat(parts, dim=-1)
 
