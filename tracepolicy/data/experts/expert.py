@@ -20,6 +20,7 @@ from .skills import CLOSE, FINGERTIP_BELOW_GRIP, OPEN, SkillContext
 HOVER = 0.003  # a towed dish's held side is raised this much: less drag on the table
 TOW_LOOKAHEAD = 0.05  # the rim side held faces the route this far ahead
 PUSHER_HALF_WIDTH = 0.012  # closed fingers, from the grip site to their face
+TRANSIT_MARGIN = 0.01  # clearance the hand keeps from other things while it crosses over them
 
 
 class ScriptedExpert:
@@ -237,6 +238,36 @@ class ScriptedExpert:
         goal = open_q if stage.kind == "open" else close_q
         return d, goal
 
+    def _scene_bodies(self) -> list[str]:
+        """The MuJoCo bodies of every BDDL object and fixture."""
+        names = [*self.env.objects_dict, *self.env.fixtures_dict]
+        return [self.scene.object_body(n) for n in names]
+
+    def _transit_height(self, goal: np.ndarray, mat: np.ndarray, obstacles: list) -> float:
+        """The lowest height (at least 3 cm above `goal`) at which the hand, turned to `mat`,
+        goes from above where it is to above `goal` without meeting `obstacles` (or meeting one
+        no deeper than it must at `goal` itself, e.g. a flat thing under the handle)."""
+        scene = self.scene
+        start = scene.eef_pos
+        allowed = np.maximum(scene.hand_penetrations(goal, mat, obstacles, TRANSIT_MARGIN), 0.0)
+        n = int(np.linalg.norm(goal[:2] - start[:2]) / 0.01) + 2
+        best, best_excess = goal[2] + 0.03, np.inf
+        for z in np.arange(goal[2] + 0.03, max(start[2], goal[2] + 0.03) + 0.1, 0.01):
+            excess = max(
+                float(
+                    np.max(
+                        scene.hand_penetrations([*p, z], mat, obstacles, TRANSIT_MARGIN) - allowed,
+                        initial=0.0,
+                    )
+                )
+                for p in np.linspace(start[:2], goal[:2], n)
+            )
+            if excess <= 1e-4:
+                return float(z)
+            if excess < best_excess:
+                best, best_excess = float(z), excess
+        return best
+
     def _open_close(self, stage: Stage):
         """Drawers: take the handle from the front with a sideways gripper and pull; push to close."""
         scene, ctx = self.scene, self.ctx
@@ -251,9 +282,17 @@ class ScriptedExpert:
             handle = handle + self.rng.uniform(-0.004, 0.004, size=3) * [1, 0, 1]
             if stage.kind == "open":
                 ctx.gripper = OPEN
-                ctx.orientation = skills.side_orientation(scene, -pull)
+                side = skills.side_orientation(scene, -pull)
                 front = handle + pull * self.rng.uniform(0.10, 0.14)
-                yield from skills.move_to(ctx, front + [0, 0, 0.03], tol=0.02, max_steps=60)
+                # The sideways hand reaches ~10 cm below the grip: cross over the things in
+                # front of the cabinet high enough not to sweep them along, then come down.
+                obstacles = scene.obstacle_boxes(self._scene_bodies(), exclude=[stage.object])
+                z = self._transit_height(front, side, obstacles)
+                ctx.log.append(f"transit at z={z:.3f}")
+                if scene.eef_pos[2] < z - 0.02:
+                    yield from skills.move_to(ctx, [*scene.eef_pos[:2], z], tol=0.02, max_steps=40)
+                ctx.orientation = side
+                yield from skills.move_to(ctx, [*front[:2], z], tol=0.02, max_steps=60)
                 yield from skills.move_to(ctx, front, tol=0.01, max_steps=40)
                 yield from skills.move_to(
                     ctx, handle - pull * 0.01, tol=0.012, max_steps=30, speed=0.6

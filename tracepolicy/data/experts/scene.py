@@ -161,6 +161,75 @@ class Scene:
         local = (pts - p) @ mat
         return Box(local.min(0), local.max(0))
 
+    def hand_boxes(self) -> list[Box]:
+        """The gripper's collision geometry as boxes in the end effector's own frame (mesh
+        vertices where it has them): one round the hand, one round the fingers (as they are
+        now, e.g. open). What a planned pose of the hand occupies."""
+        if "_hand_boxes" not in self._geom_cache:
+            parts: dict[bool, list] = {True: [], False: []}
+            for g in range(self.model.ngeom):
+                b = self.model.geom_bodyid[g]
+                if b not in self._gripper_bodies or not (
+                    self.model.geom_contype[g] or self.model.geom_conaffinity[g]
+                ):
+                    continue
+                if self.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+                    m = self.model.geom_dataid[g]
+                    a, n = self.model.mesh_vertadr[m], self.model.mesh_vertnum[m]
+                    mat = self.data.geom_xmat[g].reshape(3, 3)
+                    pts = self.data.geom_xpos[g] + self.model.mesh_vert[a : a + n] @ mat.T
+                else:
+                    pts = self.geom_corners([g])
+                name = self._name(mujoco.mjtObj.mjOBJ_BODY, b) or ""
+                parts["finger" in name].append(pts)
+            boxes = []
+            for pts in parts.values():
+                if pts:
+                    local = (np.concatenate(pts) - self.eef_pos) @ self.eef_mat
+                    boxes.append(Box(local.min(0), local.max(0)))
+            self._geom_cache["_hand_boxes"] = boxes
+        return self._geom_cache["_hand_boxes"]
+
+    def obstacle_boxes(self, bodies: list[str], exclude: list[str] = ()) -> list[Box]:
+        """World boxes of each collision geom of `bodies` (subtrees), leaving out the subtrees
+        of `exclude` (the thing being manipulated)."""
+        skip = set().union(*[self._subtree(b) for b in exclude]) if exclude else set()
+        out = []
+        for body in bodies:
+            for g in self.collision_geoms(body):
+                if self.model.geom_bodyid[g] in skip:
+                    continue
+                pts = self.geom_corners([g])
+                out.append(Box(pts.min(0), pts.max(0)))
+        return out
+
+    def hand_penetration(self, pos, mat, obstacles: list[Box], margin: float = 0.0) -> float:
+        """How deep the gripper, with the grip site at `pos` and rotation `mat`, would sink into
+        the deepest of `obstacles` grown by `margin` (separating axis test; <= 0: clear)."""
+        if not obstacles:
+            return -np.inf
+        return float(self.hand_penetrations(pos, mat, obstacles, margin).max())
+
+    def hand_penetrations(self, pos, mat, obstacles: list[Box], margin: float = 0.0) -> np.ndarray:
+        """`hand_penetration` for each of `obstacles`: (N,)."""
+        if not obstacles:
+            return np.zeros(0)
+        lo = np.array([o.lo for o in obstacles]) - margin
+        hi = np.array([o.hi for o in obstacles]) + margin
+        c_b, b = (lo + hi) / 2, (hi - lo) / 2  # (N, 3)
+        axes = [mat[:, i] for i in range(3)] + list(np.eye(3))
+        axes += [np.cross(mat[:, i], e) for i in range(3) for e in np.eye(3)]
+        axes = [ax / np.linalg.norm(ax) for ax in axes if np.linalg.norm(ax) > 1e-6]
+        worst = np.full(len(obstacles), -np.inf)
+        for part in self.hand_boxes():
+            c_a, a = np.asarray(pos) + mat @ part.center, part.half
+            overlap = np.full(len(obstacles), np.inf)
+            for ax in axes:
+                r_a = np.sum(a * np.abs(mat.T @ ax))
+                overlap = np.minimum(overlap, r_a + b @ np.abs(ax) - np.abs((c_b - c_a) @ ax))
+            worst = np.maximum(worst, overlap)
+        return worst
+
     # -- contacts --------------------------------------------------------------------------------
     def _contact_bodies(self):
         for c in self.data.contact[: self.data.ncon]:
