@@ -18,6 +18,7 @@ max_episode_steps: null    # null = the suite's limit (goal 300, ...); 600 = ups
 seed: 0
 requery_every: auto        # auto = the checkpoint's schedule; null = query once; K = every K steps
 on_planner_failure: keep_last   # keep_last | none
+instruction: true          # false: the trace alone (policies trained with policy.language_dropout > 0)
 planner_cache: true        # true = the default cache dir, false = off, or a directory
 videos_per_task: 2
 video_camera: agentview

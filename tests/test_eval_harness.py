@@ -147,6 +147,22 @@ def test_trace_schedule_queries_at_multiples_of_k(trace_arm):
     assert json.loads((out / "run.json").read_text())["planner"]["name"] == "line"
 
 
+def test_the_trace_alone_needs_a_policy_that_can_drop_its_instruction(tmp_path):
+    policy = ScriptedPolicy(
+        _actions(), cameras=("agentview",), resolution=32, trace_mode="tokens", record=True
+    )
+    settings = _settings(episodes_per_task=1, instruction=False)
+    with pytest.raises(ValueError, match="language_dropout"):
+        evaluate(policy, LinePlanner(), settings, tmp_path / "a", progress=False)
+    policy.no_instruction = "a learned vector"  # what TracePolicy has when trained with dropout
+    evaluate(policy, LinePlanner(), settings, tmp_path / "b", progress=False)
+    assert policy.seen and all(batch["drop_instruction"].all() for batch in policy.seen)
+    # With the instruction (the default) nothing is dropped.
+    policy.seen.clear()
+    evaluate(policy, LinePlanner(), _settings(episodes_per_task=1), tmp_path / "c", progress=False)
+    assert policy.seen and all("drop_instruction" not in batch for batch in policy.seen)
+
+
 class NanOnSecondEpisode(ScriptedPolicy):
     """Emits NaN actions in the second chunk of its second episode (a diverged network)."""
 

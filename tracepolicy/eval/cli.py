@@ -45,6 +45,7 @@ def settings_from_config(cfg: dict[str, Any], ckpt_env: dict[str, Any]):
         video_camera=cfg.get("video_camera", "agentview"),
         render_profile=profile,
         device=cfg.get("device", "cpu"),
+        instruction=bool(cfg.get("instruction", True)),
     )
 
 

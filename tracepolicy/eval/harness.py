@@ -50,6 +50,9 @@ class EvalSettings:
     video_camera: str = "agentview"
     render_profile: str = "libero"
     device: str = "cpu"
+    # False: the policy gets its learned "no instruction" vector instead of the instruction, so the
+    # trace alone says what to do (needs a policy trained with policy.language_dropout > 0).
+    instruction: bool = True
 
     def __post_init__(self) -> None:
         def fail(key: str, expected: str) -> None:
@@ -112,6 +115,7 @@ def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
 
     def comparable(r: dict[str, Any]) -> dict[str, Any]:
         settings = {k: v for k, v in r["settings"].items() if k not in _RESUME_FREE}
+        settings.setdefault("instruction", True)  # runs from before the setting existed
         return {**r, "settings": settings, "extra": {}, "label": None}
 
     a, b = comparable(old), comparable(json.loads(json.dumps(run)))
@@ -156,6 +160,13 @@ def evaluate(
         )
     if not meta.uses_trace:
         planner = None  # a trace-free arm never queries: its cost and counters stay clean
+    if not settings.instruction and (
+        not meta.uses_trace or getattr(policy, "no_instruction", None) is None
+    ):
+        raise ValueError(
+            "instruction=false evaluates a trace policy on its trace alone: it needs a policy "
+            "trained with policy.language_dropout > 0 (this one has no learned no-instruction vector)"
+        )
     run = RunInfo(
         policy=asdict(meta),
         planner=planner_identity(planner),
@@ -290,6 +301,8 @@ class TaskRunner:
         while any(active):
             traces, valid = self._held_traces(trackers)
             batch = build_obs_batch(histories, [instruction] * b, traces, valid)
+            if not self.s.instruction:
+                batch["drop_instruction"] = np.ones(b, bool)
             chunk = predict_chunk(self.policy, batch)[:, : meta.n_action_steps]
             n = chunk.shape[1]
             for i in idx:
