@@ -6,8 +6,9 @@
 #   1. scripted-expert demonstrations from init states DEMO_INITS (kept apart from the evaluation's
 #      init states FIRST_EVAL_INIT .. FIRST_EVAL_INIT+EPISODES-1, so no arm is tested on a training scene)
 #   2. ground-truth trace labels (sidecar files)
-#   3. DP (trace=none) and DP+trace (trace=tokens): same data, seed and budget; trained side by side with
-#      one thread each (on 2 cores this beats running them one after the other with two threads each)
+#   3. DP (trace=none) and DP+trace ($TRACE_ARM, default trace=tokens): same data, seed and budget; trained
+#      side by side with one thread each (on 2 cores this beats running them one after the other with two
+#      threads each). E.g. TRACE_ARM='trace=tokens policy.language_dropout=0.5' makes the trace carry the task.
 #   4. the learned planner (image + instruction -> 8 points) on the same demos' trace labels
 #   5. closed loop on the same init states and seeds: DP; DP+trace with the oracle planner; DP+trace with
 #      the learned planner
@@ -27,6 +28,7 @@ DEMO_INITS=${DEMO_INITS:-[10,11,12,13,14,15,16,17,18,19,20,21,22,23,24,25,26,27,
 STEPS=${STEPS:-800}
 BATCH=${BATCH:-32}
 EPISODES=${EPISODES:-5}
+TRACE_ARM=${TRACE_ARM:-trace=tokens}
 FIRST_EVAL_INIT=${FIRST_EVAL_INIT:-0}
 PLANNER_STEPS=${PLANNER_STEPS:-1000}
 NUM_ENVS=${NUM_ENVS:-2}
@@ -54,7 +56,7 @@ $PY -m tracepolicy.data label path="$DATA_DIR"
 # Both arms at once, one thread each; a failure of either stops the script.
 $PY train.py $TRAIN trace=none output_dir="$OUT/train_dp" > "$OUT/train_dp.log" 2>&1 &
 dp=$!
-$PY train.py $TRAIN trace=tokens output_dir="$OUT/train_dp_trace" > "$OUT/train_dp_trace.log" 2>&1 &
+$PY train.py $TRAIN $TRACE_ARM output_dir="$OUT/train_dp_trace" > "$OUT/train_dp_trace.log" 2>&1 &
 dpt=$!
 echo "training DP and DP+trace ($STEPS steps each); progress: tail -f $OUT/train_dp*.log"
 wait $dp || { echo "DP training failed: $OUT/train_dp.log" >&2; tail -20 "$OUT/train_dp.log" >&2; exit 1; }
