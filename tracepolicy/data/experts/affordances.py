@@ -21,6 +21,8 @@ class Grasp:
     pos: np.ndarray  # (3,) where the grip site closes
     finger_dir: np.ndarray  # (2,) horizontal unit vector the fingers close along
     kind: str  # "rim", "body" or "handle"
+    tilt: float = 0.0  # radians the hand leans about the finger axis from pointing straight down
+    centre: np.ndarray | None = None  # (2,) a rim grasp's dish centre: where the rim goes round
 
 
 def is_rim_object(category: str) -> bool:
@@ -50,7 +52,7 @@ def object_grasp(
         radius = min(box.half[0], box.half[1])
         xy = centre[:2] + radial * (radius - rng.uniform(0.004, 0.008))
         z = max(top - rng.uniform(0.018, 0.026), bottom + 0.01)
-        return Grasp(np.array([xy[0], xy[1], z]), radial, "rim")
+        return Grasp(np.array([xy[0], xy[1], z]), radial, "rim", centre=centre[:2].copy())
     # Close across the narrower horizontal side of the body.
     narrow_axis = 0 if box.half[0] <= box.half[1] else 1
     finger = _unit(mat[:, narrow_axis])

@@ -7,6 +7,7 @@ that the trace labels use).
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Iterator
 
 import numpy as np
@@ -21,6 +22,13 @@ HOVER = 0.003  # a towed dish's held side is raised this much: less drag on the 
 TOW_LOOKAHEAD = 0.05  # the rim side held faces the route this far ahead
 PUSHER_HALF_WIDTH = 0.012  # closed fingers, from the grip site to their face
 TRANSIT_MARGIN = 0.01  # clearance the hand keeps from other things while it crosses over them
+APPROACH_SPAN = 0.11  # the descent onto a grasp checked for collisions (approach + its jitter)
+GRASP_TOLERANCE = 0.005  # a grasp whose descent grazes things this deep is kept as drawn
+GRASP_CLEARANCE = 0.004  # an alternative grasp must keep this clear of everything else
+RIM_TURNS = np.radians(np.arange(-180, 180, 15))  # other places round a dish's rim
+FINGER_TURNS = (0.0, -0.3, 0.3, -0.6, 0.6, -0.8, 0.8)  # fingers turned off the rim's normal
+TILTS = (0.0, -0.3, 0.3)  # the hand leaning about the finger axis
+SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from under something
 
 
 class ScriptedExpert:
@@ -70,8 +78,11 @@ class ScriptedExpert:
         category = self._category(stage.bddl_object)
         for _attempt in range(3):
             g = object_grasp(scene, stage.object, category, self.rng)
-            ok = yield from skills.grasp(ctx, g, stage.object)
+            obstacles = scene.obstacle_boxes(self._scene_bodies(), exclude=[stage.object])
+            g = self._clear_grasp(g, obstacles)
+            ok = yield from skills.grasp(ctx, g, stage.object, via=self._grasp_route(g, obstacles))
             if ok:
+                yield from self._slide_out(stage, g, obstacles)
                 z_obj, z_eef = scene.body_pos(stage.object)[2], scene.eef_pos[2]
                 yield from skills.move_to(
                     ctx, [*scene.eef_pos[:2], z_eef + self.rng.uniform(0.08, 0.11)], tol=0.015
@@ -81,6 +92,166 @@ class ScriptedExpert:
                     return True
             ctx.log.append(f"grasp of {stage.object} failed, retrying")
             yield from skills.release(ctx, retreat=0.06)
+        return False
+
+    def _descent_penetration(self, g: Grasp, obstacles: list) -> float:
+        """How deep the hand would go into `obstacles` coming straight down onto `g`."""
+        mat = skills.top_down_orientation(g.finger_dir, g.tilt)
+        return max(
+            self.scene.hand_penetration(g.pos + [0, 0, dz], mat, obstacles)
+            for dz in np.arange(0.0, APPROACH_SPAN + 1e-9, 0.01)
+        )
+
+    def _clear_grasp(self, g: Grasp, obstacles: list) -> Grasp:
+        """`g`, or when the hand coming down onto it would hit something (an open drawer over a
+        bowl), the nearest variant whose descent is clear: elsewhere round a dish's rim, the
+        fingers turned off the rim's normal, the hand leaning about the finger axis."""
+        pen = self._descent_penetration(g, obstacles)
+        if pen <= GRASP_TOLERANCE:
+            return g
+        turns = RIM_TURNS if g.kind == "rim" and g.centre is not None else (0.0,)
+        fingers = FINGER_TURNS if g.kind == "rim" else FINGER_TURNS[:3]
+        best, best_key = g, (1, pen)
+        for a in turns:
+            rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+            xy = g.pos[:2] if g.centre is None else g.centre + rot @ (g.pos[:2] - g.centre)
+            pos = np.array([*xy, g.pos[2]])
+            for f in fingers:
+                c, s_ = np.cos(a + f), np.sin(a + f)
+                finger = np.array(
+                    [
+                        c * g.finger_dir[0] - s_ * g.finger_dir[1],
+                        s_ * g.finger_dir[0] + c * g.finger_dir[1],
+                    ]
+                )
+                for tilt in TILTS:
+                    cand = Grasp(pos, finger, g.kind, tilt, g.centre)
+                    p = self._descent_penetration(cand, obstacles)
+                    # Clear ones by how little they turn; otherwise the least deep.
+                    key = (0, abs(a) + abs(f) + abs(tilt) + p) if p <= -GRASP_CLEARANCE else (1, p)
+                    if key < best_key:
+                        best, best_key = cand, key
+        moved = np.linalg.norm(best.pos[:2] - g.pos[:2])
+        self.ctx.log.append(
+            f"grasp descent {pen:.3f} deep: moved {moved:.3f} m, fingers "
+            f"{np.degrees(np.arctan2(*best.finger_dir[::-1])):.0f} deg, tilt {best.tilt:.1f}, "
+            f"now {self._descent_penetration(best, obstacles):.3f}"
+        )
+        return best
+
+    def _grasp_route(self, g: Grasp, obstacles: list, cell: float = 0.01) -> list | None:
+        """Waypoints round the things in the way from where the hand is to above `g` (a 1 cm
+        grid search at that height, the hand turned as it will be); None: the straight way."""
+        scene = self.scene
+        mat = skills.top_down_orientation(g.finger_dir, g.tilt)
+        above = g.pos + np.array([0, 0, 0.095])
+        start = np.array([*scene.eef_pos[:2], above[2]])
+        # What the hand already touches at either end (turned as it will be) does not count.
+        allowed = np.maximum(
+            np.maximum(
+                scene.hand_penetrations(above, mat, obstacles),
+                scene.hand_penetrations(start, mat, obstacles),
+            ),
+            0.0,
+        )
+
+        def free(xy) -> bool:
+            pens = scene.hand_penetrations([*xy, above[2]], mat, obstacles) - allowed
+            return float(np.max(pens, initial=0.0)) <= GRASP_TOLERANCE
+
+        def segment_free(a, b) -> bool:
+            n = int(np.linalg.norm(b - a) / cell) + 2
+            return all(free(p) for p in np.linspace(a, b, n))
+
+        if segment_free(start[:2], above[:2]):
+            return None
+        lo = np.minimum(start[:2], above[:2]) - 0.15
+        shape = tuple(
+            np.ceil((np.maximum(start[:2], above[:2]) + 0.15 - lo) / cell).astype(int) + 1
+        )
+
+        def cell_of(xy) -> tuple:
+            return tuple(np.clip(np.round((xy - lo) / cell).astype(int), 0, np.array(shape) - 1))
+
+        src, dst = cell_of(start[:2]), cell_of(above[:2])
+        known: dict = {}
+        dist, prev, heap = {src: 0.0}, {}, [(0.0, src)]
+        while heap:
+            d, c = heapq.heappop(heap)
+            if c == dst:
+                break
+            if d > dist[c]:
+                continue
+            for dx in (-1, 0, 1):
+                for dy in (-1, 0, 1):
+                    n = (c[0] + dx, c[1] + dy)
+                    if n == c or not (0 <= n[0] < shape[0] and 0 <= n[1] < shape[1]):
+                        continue
+                    if n not in known:
+                        known[n] = n == dst or free(lo + np.array(n) * cell)
+                    nd = d + np.hypot(dx, dy)
+                    if known[n] and nd < dist.get(n, np.inf):
+                        dist[n], prev[n] = nd, c
+                        heapq.heappush(heap, (nd, n))
+        if dst not in prev:
+            self.ctx.log.append("no clear way above the grasp: going straight")
+            return None
+        path = [dst]
+        while path[-1] != src:
+            path.append(prev[path[-1]])
+        pts = [lo + np.array(c) * cell for c in path[::-1]]
+        pts[0], pts[-1] = start[:2], above[:2]
+        route, i = [], 0
+        while i < len(pts) - 1:  # shortcut: the farthest point reachable in a straight line
+            j = len(pts) - 1
+            while j > i + 1 and not segment_free(pts[i], pts[j]):
+                j -= 1
+            route.append(pts[j])
+            i = j
+        self.ctx.log.append(f"grasp route {np.round(route, 3).tolist()}")
+        return [np.array([*p, above[2]]) for p in route[:-1]]
+
+    def _column_clear(self, body_box, shift, g: Grasp, obstacles: list) -> bool:
+        """Whether nothing is over the held thing (its footprint moved by `shift`) or the hand:
+        it can be lifted straight up from there."""
+        lo = body_box.lo + [*shift, SLIDE_HOVER]
+        for o in obstacles:
+            over = np.all(o.lo[:2] < body_box.hi[:2] + shift) and np.all(o.hi[:2] > lo[:2])
+            if over and o.hi[2] > lo[2]:
+                return False
+        mat = skills.top_down_orientation(g.finger_dir, g.tilt)
+        eef = self.scene.eef_pos + [*shift, SLIDE_HOVER]
+        return all(
+            self.scene.hand_penetration(eef + [0, 0, dz], mat, obstacles) <= GRASP_TOLERANCE
+            for dz in np.arange(0.0, 0.25, 0.02)
+        )
+
+    def _path_clear(self, body_box, shift, obstacles: list) -> bool:
+        """Whether the held thing, raised by `SLIDE_HOVER` and moved by `shift`, meets nothing."""
+        lo = body_box.lo + [*shift, SLIDE_HOVER]
+        hi = body_box.hi + [*shift, SLIDE_HOVER]
+        return not any(np.all(o.lo < hi) and np.all(o.hi > lo) for o in obstacles)
+
+    def _slide_out(self, stage: Stage, g: Grasp, obstacles: list):
+        """A held thing with something over it (under an open drawer) is slid out along the
+        table, by the shortest way, before it is lifted."""
+        scene, ctx = self.scene, self.ctx
+        box = scene.world_box(stage.object)
+        if self._column_clear(box, np.zeros(2), g, obstacles):
+            return False
+        dirs = [np.array([np.cos(a), np.sin(a)]) for a in np.radians(np.arange(0, 360, 22.5))]
+        for dist in np.arange(0.01, 0.151, 0.01):
+            for d in dirs:
+                steps = np.arange(0.01, dist + 1e-9, 0.01)
+                if all(self._path_clear(box, d * s_, obstacles) for s_ in steps) and (
+                    self._column_clear(box, d * dist, g, obstacles)
+                ):
+                    ctx.log.append(f"slide out {np.round(d * dist, 3).tolist()}")
+                    target = scene.eef_pos + [*(d * dist), SLIDE_HOVER]
+                    speed = min(ctx.speed, self.rng.uniform(0.45, 0.6))
+                    yield from skills.move_to(ctx, target, tol=0.008, max_steps=60, speed=speed)
+                    return True
+        ctx.log.append("nothing clear to slide out to")
         return False
 
     def _placement(self, stage: Stage) -> tuple[np.ndarray, float, float]:

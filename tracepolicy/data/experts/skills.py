@@ -59,6 +59,13 @@ def yaw_for_fingers(finger_dir: np.ndarray) -> float:
     return float((angle + np.pi / 2) % np.pi - np.pi / 2)
 
 
+def top_down_orientation(finger_dir: np.ndarray, tilt: float = 0.0) -> np.ndarray:
+    """The gripper pointing down with its fingers closing along `finger_dir` (horizontal),
+    leaning `tilt` radians about the finger axis (the hand's top swings sideways)."""
+    yaw = Rotation.from_euler("z", yaw_for_fingers(finger_dir)).as_matrix()
+    return yaw @ TOP_DOWN @ Rotation.from_euler("x", tilt).as_matrix()
+
+
 def side_orientation(scene: Scene, pointing: np.ndarray, tilt: float = 0.0) -> np.ndarray:
     """An eef rotation pointing the gripper along `pointing` (horizontal), the fingers closing
     vertically when `tilt` = 0 and tilted by `tilt` radians towards the horizontal: the hand is
@@ -114,14 +121,24 @@ def hold(ctx: SkillContext, steps: int, gripper: float | None = None) -> Skill:
     return True
 
 
-def grasp(ctx: SkillContext, g: Grasp, body: str, approach: float = 0.08, settle: int = 0) -> Skill:
+def grasp(
+    ctx: SkillContext,
+    g: Grasp,
+    body: str,
+    approach: float = 0.08,
+    settle: int = 0,
+    via: list | None = None,
+) -> Skill:
     """Open, come down over the grasp point, close; True if the fingers hold `body`.
-    `settle`: close once the descent has been blocked that many steps (see `move_to`)."""
+    `settle`: close once the descent has been blocked that many steps (see `move_to`).
+    `via`: waypoints to go by on the way above `g` (round things in the way)."""
     scene = ctx.scene
-    ctx.orientation = None
+    ctx.orientation = None if g.tilt == 0.0 else top_down_orientation(g.finger_dir, g.tilt)
     ctx.yaw = yaw_for_fingers(g.finger_dir)
     ctx.gripper = OPEN
     above = g.pos + np.array([0, 0, approach + ctx.rng.uniform(0, 0.03)])
+    for p in via or []:
+        yield from move_to(ctx, [*p[:2], max(p[2], above[2])], tol=0.02, max_steps=60)
     # Rise first when low, so the fingers never sweep through the object.
     if scene.eef_pos[2] < above[2] - 0.02:
         yield from move_to(ctx, [*scene.eef_pos[:2], above[2]], tol=0.02, max_steps=40)
