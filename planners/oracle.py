@@ -20,6 +20,7 @@ import numpy as np
 from tracepolicy.planners.base import PlanContext, Planner, Trace, check_image
 
 from tracepolicy.data import labels
+from tracepolicy.data.generate import GENERATOR_VERSION
 
 
 class OraclePlanner(Planner):
@@ -40,6 +41,8 @@ class OraclePlanner(Planner):
             "max_steps": self.max_steps,
             "seed": self.seed,
             "labeller_version": labels.LABELLER_VERSION,
+            # The expert's plans are the traces: a changed expert must not be served stale cached ones.
+            "expert_version": GENERATOR_VERSION,
         }
 
     # -- the live state ----------------------------------------------------------------------

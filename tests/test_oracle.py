@@ -135,3 +135,16 @@ def test_labels_of_a_real_expert_demo_pass_the_checks_and_agree_with_the_oracle(
     assert stages[0]["object"] == "akita_black_bowl_1_main" and stages[0]["target"] == "plate_1"
     np.testing.assert_allclose(up_label[0], label[0], atol=1e-4)
     assert np.abs(up_label[-1] - label[-1]).max() * RES < 2.0
+
+
+def test_the_cache_identity_changes_with_the_expert(monkeypatch):
+    from tracepolicy.planners import oracle
+    from tracepolicy.planners.cache import TraceCache
+
+    image = np.zeros((8, 8, 3), np.uint8)
+    ctx = PlanContext(suite=SUITE, task_id=TASK_ID, init_state_id=0, step=0)
+    before = oracle.OraclePlanner().identity()
+    monkeypatch.setattr(oracle, "GENERATOR_VERSION", "expert-next")
+    after = oracle.OraclePlanner().identity()
+    assert after["settings"]["expert_version"] == "expert-next"
+    assert TraceCache.key(before, image, "x", ctx) != TraceCache.key(after, image, "x", ctx)
