@@ -48,6 +48,17 @@ def chunk_errors(
     return np.concatenate(errors)
 
 
+def _scores(policy, dataset, idx: np.ndarray, drop_instruction: bool) -> dict[str, float]:
+    """Action MSE with the own trace and, for a trace policy, with a swapped one, and their ratio."""
+    own = float(chunk_errors(policy, dataset, idx, False, drop_instruction=drop_instruction).mean())
+    scores = {"mse_true_trace": own}
+    if policy.cfg.trace_mode != "none":
+        other = chunk_errors(policy, dataset, idx, True, drop_instruction=drop_instruction)
+        scores["mse_swapped_trace"] = float(other.mean())
+        scores["swapped_over_true"] = scores["mse_swapped_trace"] / own
+    return scores
+
+
 def trace_use(
     checkpoints: Sequence[str], data: str, samples: int = 256, seed: int = 0
 ) -> dict[str, dict]:
@@ -81,18 +92,9 @@ def trace_use(
         rng = np.random.default_rng(seed)
         idx = rng.choice(len(dataset), size=min(samples, len(dataset)), replace=False)
         row = {"trace_mode": cfg.trace_mode, "samples": int(len(idx))}
-        row["mse_true_trace"] = float(chunk_errors(policy, dataset, idx, swap=False).mean())
-        if cfg.trace_mode != "none":
-            row["mse_swapped_trace"] = float(chunk_errors(policy, dataset, idx, swap=True).mean())
-            row["swapped_over_true"] = row["mse_swapped_trace"] / row["mse_true_trace"]
+        row.update(_scores(policy, dataset, idx, drop_instruction=False))
         if getattr(policy, "no_instruction", None) is not None:  # trained with language dropout
-            own = chunk_errors(policy, dataset, idx, swap=False, drop_instruction=True).mean()
-            other = chunk_errors(policy, dataset, idx, swap=True, drop_instruction=True).mean()
-            row["no_instruction"] = {
-                "mse_true_trace": float(own),
-                "mse_swapped_trace": float(other),
-                "swapped_over_true": float(other / own),
-            }
+            row["no_instruction"] = _scores(policy, dataset, idx, drop_instruction=True)
         out[str(ckpt)] = row
     return out
 
@@ -103,16 +105,15 @@ def markdown(result: dict[str, dict]) -> str:
         "| --- | --- | ---: | ---: | ---: | ---: |",
     ]
     for ckpt, r in result.items():
-        swapped = f"{r['mse_swapped_trace']:.5f}" if "mse_swapped_trace" in r else "-"
-        ratio = f"{r['swapped_over_true']:.3f}" if "swapped_over_true" in r else "-"
-        lines.append(
-            f"| {ckpt} | {r['trace_mode']} | {r['samples']} | {r['mse_true_trace']:.5f} | {swapped} | {ratio} |"
-        )
-        if "no_instruction" in r:  # the same, with the instruction replaced by "no instruction"
-            n = r["no_instruction"]
+        # The second row: the same, with the instruction replaced by "no instruction".
+        for name, scores in ((ckpt, r), (f"{ckpt}, no instruction", r.get("no_instruction"))):
+            if scores is None:
+                continue
+            swapped = f"{scores['mse_swapped_trace']:.5f}" if "mse_swapped_trace" in scores else "-"
+            ratio = f"{scores['swapped_over_true']:.3f}" if "swapped_over_true" in scores else "-"
             lines.append(
-                f"| {ckpt}, no instruction | {r['trace_mode']} | {r['samples']} | "
-                f"{n['mse_true_trace']:.5f} | {n['mse_swapped_trace']:.5f} | {n['swapped_over_true']:.3f} |"
+                f"| {name} | {r['trace_mode']} | {r['samples']} | {scores['mse_true_trace']:.5f} "
+                f"| {swapped} | {ratio} |"
             )
     return "\n".join(lines)
 

@@ -31,6 +31,12 @@ TILTS = (0.0, -0.3, 0.3)  # the hand leaning about the finger axis
 SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from under something
 
 
+def _rotated(v: np.ndarray, angle: float) -> np.ndarray:
+    """The 2-D vector `v` turned by `angle` radians (counter-clockwise)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
 class ScriptedExpert:
     def __init__(
         self,
@@ -113,17 +119,10 @@ class ScriptedExpert:
         fingers = FINGER_TURNS if g.kind == "rim" else FINGER_TURNS[:3]
         best, best_key = g, (1, pen)
         for a in turns:
-            rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-            xy = g.pos[:2] if g.centre is None else g.centre + rot @ (g.pos[:2] - g.centre)
+            xy = g.pos[:2] if g.centre is None else g.centre + _rotated(g.pos[:2] - g.centre, a)
             pos = np.array([*xy, g.pos[2]])
             for f in fingers:
-                c, s_ = np.cos(a + f), np.sin(a + f)
-                finger = np.array(
-                    [
-                        c * g.finger_dir[0] - s_ * g.finger_dir[1],
-                        s_ * g.finger_dir[0] + c * g.finger_dir[1],
-                    ]
-                )
+                finger = _rotated(g.finger_dir, a + f)
                 for tilt in TILTS:
                     cand = Grasp(pos, finger, g.kind, tilt, g.centre)
                     p = self._descent_penetration(cand, obstacles)
