@@ -1,5 +1,6 @@
 """Demo generation end to end on the real simulator: shards, the assembled file, replay, resume."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -104,3 +105,39 @@ def test_generate_two_demos_replay_and_resume(tmp_path):
     assert [p.stat().st_mtime_ns for p in shards] == mtimes
     with DemoFileReader(path) as r:
         np.testing.assert_array_equal(r.demo(r.demo_keys[1]).actions, demo.actions)
+
+
+@pytest.mark.sim
+def test_coverage_saves_each_attempt_and_a_rerun_only_runs_the_missing_ones(tmp_path, monkeypatch):
+    from tracepolicy.data import generate as gen
+
+    # 30 steps cannot finish the task, so both attempts are real (short) failures.
+    cfg = GenerateConfig(
+        suite="libero_goal",
+        tasks=[7],
+        init_states=[0, 1],
+        max_steps=30,
+        coverage_only=True,
+        out_dir=str(tmp_path),
+        progress=False,
+    )
+    first = gen.coverage(cfg)[7]
+    assert first["attempts"] == 2 and first["successes"] == 0
+    assert first["failed_init_states"] == [0, 1]
+    saved = sorted((tmp_path / ".coverage").rglob("*.json"))
+    assert len(saved) == 2 and all(json.loads(p.read_text())["steps"] == 30 for p in saved)
+
+    # Interrupted after init state 0: a rerun attempts init state 1 only and reports both.
+    saved[1].unlink()
+    ran = []
+    real = gen.run_attempt_only
+    monkeypatch.setattr(gen, "run_attempt_only", lambda c, j: ran.append(j) or real(c, j))
+    again = gen.coverage(cfg)[7]
+    assert [(j.task_id, j.init_state_id) for j in ran] == [(7, 1)]
+    assert again["attempts"] == 2 and again["init_states"] == [0, 1]
+    # Another step limit is another measurement: nothing is reused.
+    ran.clear()
+    gen.coverage(dataclasses.replace(cfg, max_steps=20, init_states=[0]))
+    assert [(j.task_id, j.init_state_id) for j in ran] == [(7, 0)]
+    report = json.loads((tmp_path / "expert_coverage.json").read_text())
+    assert report["libero_goal"]["7"]["init_states"] == [0]

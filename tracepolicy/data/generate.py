@@ -194,14 +194,28 @@ def run_job(cfg: GenerateConfig, job: Job) -> dict:
     return summary
 
 
+def _coverage_path(cfg: GenerateConfig, job: Job) -> Path:
+    """Where one coverage attempt's result is kept: a rerun with the same expert, seed and step
+    limit skips it (rendering settings do not matter, coverage renders nothing)."""
+    limit = "suite" if cfg.max_steps is None else str(cfg.max_steps)
+    tag = f"{GENERATOR_VERSION}_seed{cfg.seed}_steps-{limit}"
+    return (
+        _out_dir(cfg)
+        / ".coverage"
+        / cfg.suite
+        / tag
+        / f"task{job.task_id:02d}_{_shard_stem(job)}.json"
+    )
+
+
 def run_attempt_only(cfg: GenerateConfig, job: Job) -> dict:
-    """One physics-only attempt, nothing saved (coverage measurement)."""
+    """One physics-only attempt (coverage measurement); its result is saved on its own."""
     from tracepolicy.data.experts import attempt
 
     env = _env_for(cfg, job.task_id)
     t0 = time.perf_counter()
     ep = attempt(env, job.init_state_id, _job_seed(cfg, job), cfg.max_steps)
-    return {
+    result = {
         "task_id": job.task_id,
         "init_state_id": job.init_state_id,
         "success": ep.success,
@@ -209,10 +223,24 @@ def run_attempt_only(cfg: GenerateConfig, job: Job) -> dict:
         "attempt_s": time.perf_counter() - t0,
         "log": ep.log[-4:],
     }
+    _atomic_write_text(_coverage_path(cfg, job), json.dumps(result))
+    return result
+
+
+def _saved_attempt(cfg: GenerateConfig, job: Job) -> dict | None:
+    path = _coverage_path(cfg, job)
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError:  # cannot happen with atomic writes; redo the attempt if it does
+        return None
 
 
 def coverage(cfg: GenerateConfig) -> dict[int, dict]:
-    """Expert success over the init states of each task (one attempt each, physics only)."""
+    """Expert success over the init states of each task (one attempt each, physics only).
+
+    Resumable: each finished attempt is saved on its own and a rerun only runs the missing ones."""
     from tqdm import tqdm
 
     from tracepolicy.envs.libero import get_task, n_tasks
@@ -225,25 +253,31 @@ def coverage(cfg: GenerateConfig) -> dict[int, dict]:
         for j in _candidate_jobs(cfg, t, sp.n_init_states)
         if j.rep == 0
     ]
-    results = []
+    results = [r for r in (_saved_attempt(cfg, j) for j in jobs) if r is not None]
+    done = {(r["task_id"], r["init_state_id"]) for r in results}
+    todo = [j for j in jobs if (j.task_id, j.init_state_id) not in done]
     bar = tqdm(
-        total=len(jobs), desc=f"coverage {cfg.suite}", unit="attempt", disable=not cfg.progress
+        total=len(jobs),
+        initial=len(results),
+        desc=f"coverage {cfg.suite}",
+        unit="attempt",
+        disable=not cfg.progress,
     )
     if cfg.workers == 1:
-        for job in jobs:
+        for job in todo:
             results.append(run_attempt_only(cfg, job))
             bar.update(1)
-    else:
+    elif todo:
         with ProcessPoolExecutor(
             cfg.workers, mp_context=get_context("spawn"), initializer=_worker_init
         ) as pool:
-            for res in pool.map(run_attempt_only, [cfg] * len(jobs), jobs):
+            for res in pool.map(run_attempt_only, [cfg] * len(todo), todo):
                 results.append(res)
                 bar.update(1)
     bar.close()
     table = {}
     for t, spec in specs.items():
-        mine = [r for r in results if r["task_id"] == t]
+        mine = sorted((r for r in results if r["task_id"] == t), key=lambda r: r["init_state_id"])
         ok = [r for r in mine if r["success"]]
         table[t] = {
             "task": spec.name,
@@ -253,12 +287,13 @@ def coverage(cfg: GenerateConfig) -> dict[int, dict]:
             "demos": 0,
             "mean_steps": float(np.mean([r["steps"] for r in ok])) if ok else None,
             "failed_init_states": [r["init_state_id"] for r in mine if not r["success"]],
+            "init_states": [r["init_state_id"] for r in mine],
             "status": "coverage",
         }
     path = _out_dir(cfg) / "expert_coverage.json"
     report = json.loads(path.read_text()) if path.is_file() else {}
-    report[cfg.suite] = {str(t): row for t, row in table.items()}
-    _atomic_write_text(path, json.dumps(report, indent=1))
+    report.setdefault(cfg.suite, {}).update({str(t): row for t, row in table.items()})
+    _atomic_write_text(path, json.dumps(report, indent=1, sort_keys=True))
     return table
 
 
