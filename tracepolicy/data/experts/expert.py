@@ -265,7 +265,10 @@ class ScriptedExpert:
             return xy, pos[2], pos[2] + half[2]
         body = scene.object_body(target)
         box = scene.world_box(body)
-        return box.center[:2] + self.rng.uniform(-0.004, 0.004, size=2), box.lo[2], box.hi[2]
+        # LIBERO's On compares body origins (within 3 cm), which need not be the geometry's centre.
+        on = stage.predicate and stage.predicate[0] == "on"
+        xy = scene.body_pos(body)[:2] if on else box.center[:2]
+        return xy + self.rng.uniform(-0.004, 0.004, size=2), box.lo[2], box.hi[2]
 
     def _pick_place(self, stage: Stage):
         scene, ctx = self.scene, self.ctx
@@ -277,7 +280,7 @@ class ScriptedExpert:
         height = max(top + below + self.rng.uniform(0.04, 0.07), scene.eef_pos[2])
         yield from skills.move_to(ctx, [*scene.eef_pos[:2], height], tol=0.02, max_steps=40)
         yield from skills.carry(ctx, stage.object, xy, height)
-        yield from skills.lower_until_contact(ctx, stage.object, floor)
+        yield from skills.lower_until_contact(ctx, stage.object, floor, object_xy=xy)
         yield from skills.release(ctx)
         return self._predicate_holds(stage)
 

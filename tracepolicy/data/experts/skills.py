@@ -178,8 +178,18 @@ def carry(ctx: SkillContext, body: str, object_target_xy: np.ndarray, height: fl
     return bool(np.linalg.norm(scene.body_pos(body)[:2] - object_target_xy) < 0.025)
 
 
-def lower_until_contact(ctx: SkillContext, body: str, floor_z: float, max_steps: int = 80) -> Skill:
-    """Lower the held object until it touches something or its bottom reaches `floor_z`."""
+def lower_until_contact(
+    ctx: SkillContext,
+    body: str,
+    floor_z: float,
+    max_steps: int = 80,
+    object_xy: np.ndarray | None = None,
+) -> Skill:
+    """Lower the held object until it touches something or its bottom reaches `floor_z`.
+
+    With `object_xy`, each step re-aims so the object's origin stays over it: the arm still
+    carries momentum from the carry, which otherwise moves the object a few cm on the way down
+    (LIBERO's On needs the two origins within 3 cm)."""
     scene = ctx.scene
     for _ in range(max_steps):
         if scene.touches_environment(body):
@@ -188,7 +198,10 @@ def lower_until_contact(ctx: SkillContext, body: str, floor_z: float, max_steps:
         if bottom <= floor_z + 0.003:
             return True
         step = np.clip(bottom - floor_z, 0.004, 0.03)
-        yield ctx.action(scene.eef_pos - np.array([0, 0, step]), speed=min(ctx.speed, 0.5))
+        aim = scene.eef_pos - np.array([0, 0, step])
+        if object_xy is not None:
+            aim[:2] = np.asarray(object_xy) - (scene.body_pos(body)[:2] - scene.eef_pos[:2])
+        yield ctx.action(aim, speed=min(ctx.speed, 0.5))
     return False
 
 
