@@ -8,7 +8,9 @@
 #   2. ground-truth trace labels (sidecar files)
 #   3. DP (trace=none) and DP+trace ($TRACE_ARM, default trace=tokens): same data, seed and budget; trained
 #      side by side with one thread each (on 2 cores this beats running them one after the other with two
-#      threads each). E.g. TRACE_ARM='trace=tokens policy.language_dropout=0.5' makes the trace carry the task.
+#      threads each). E.g. TRACE_ARM='trace=tokens policy.language_dropout=0.5' makes the trace carry the task;
+#      BOTH_ARMS (train.py overrides given to both arms), e.g. BOTH_ARMS='policy.language=none': no instruction
+#      in either arm, so the trace is the DP+trace arm's only task signal.
 #   4. the learned planner (image + instruction -> 8 points) on the same demos' trace labels
 #   5. closed loop on the same init states and seeds: DP; DP+trace with the oracle planner; DP+trace with
 #      the learned planner
@@ -29,6 +31,7 @@ STEPS=${STEPS:-800}
 BATCH=${BATCH:-32}
 EPISODES=${EPISODES:-5}
 TRACE_ARM=${TRACE_ARM:-trace=tokens}
+BOTH_ARMS=${BOTH_ARMS:-}
 FIRST_EVAL_INIT=${FIRST_EVAL_INIT:-0}
 PLANNER_STEPS=${PLANNER_STEPS:-1000}
 NUM_ENVS=${NUM_ENVS:-2}
@@ -46,7 +49,7 @@ if both:
 EOF
 
 DATA="suite=$SUITE suite.tasks=$TASKS data.demos_per_task=$DEMOS data.render_resolution=64 data.render_profile=fast"
-TRAIN="$DATA preset=cpu steps=$STEPS batch_size=$BATCH save_every=200 log_every=50 resume=true num_threads=1"
+TRAIN="$DATA preset=cpu steps=$STEPS batch_size=$BATCH save_every=200 log_every=50 resume=true num_threads=1 $BOTH_ARMS"
 EVAL="suite=$SUITE tasks=$TASKS episodes_per_task=$EPISODES first_init_state=$FIRST_EVAL_INIT num_envs=$NUM_ENVS videos_per_task=1"
 
 $PY -m tracepolicy.data generate suite="$SUITE" "tasks=$TASKS" demos_per_task="$DEMOS" \
