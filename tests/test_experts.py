@@ -102,6 +102,24 @@ def test_expert_succeeds(task_id):
             assert a["end"] == b["start"]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("task_id", [0, 7])
+def test_expert_succeeds_on_libero_spatial(task_id):
+    # The same skills on another suite's scene, planned from its BDDL goal with no per-task code.
+    # Task 7 (the bowl on the stove, set down on the plate) needs the placement to hold the bowl
+    # over the plate's origin while lowering: the carry's momentum used to move it ~3 cm off,
+    # outside LIBERO's 3 cm On tolerance.
+    env = LiberoEnv(
+        "libero_spatial", task_id, cameras=("agentview",), resolution=32, render_profile="fast"
+    )
+    try:
+        ep = attempt(env, 0, seed=0)
+    finally:
+        env.close()
+    assert ep.success, ep.log
+    assert [s["kind"] for s in ep.stages] == ["pick_place"]
+
+
 def test_demos_differ_across_seeds():
     env = _env(8)
     a = attempt(env, 0, seed=1)
