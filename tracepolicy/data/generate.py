@@ -253,9 +253,9 @@ def coverage(cfg: GenerateConfig) -> dict[int, dict]:
         for j in _candidate_jobs(cfg, t, sp.n_init_states)
         if j.rep == 0
     ]
-    results = [r for r in (_saved_attempt(cfg, j) for j in jobs) if r is not None]
-    done = {(r["task_id"], r["init_state_id"]) for r in results}
-    todo = [j for j in jobs if (j.task_id, j.init_state_id) not in done]
+    saved = {job: _saved_attempt(cfg, job) for job in jobs}
+    results = [r for r in saved.values() if r is not None]
+    todo = [job for job, r in saved.items() if r is None]
     bar = tqdm(
         total=len(jobs),
         initial=len(results),
