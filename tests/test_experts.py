@@ -172,3 +172,23 @@ def test_push_route_goes_round_an_obstacle():
     assert push.clearance(samples, [wall], radius).min() > 0.0
     # Nothing in the way: one straight segment.
     assert len(push.plan_route(start, goal_lo, goal_hi, [], radius)) == 2
+
+
+def test_push_route_keeps_within_the_arms_reach():
+    """Round an obstacle, the shorter way is out of reach (the arm crawls at full stretch): the
+    route must take the longer way on the robot's side and never leave the reach."""
+    from tracepolicy.data.experts import push
+
+    start, radius = np.array([0.0, 0.0]), 0.05
+    goal_lo, goal_hi = np.array([-0.03, 0.27]), np.array([0.03, 0.33])
+    wall = (np.array([-0.12, 0.12]), np.array([0.06, 0.16]))  # the way round is shorter at +x
+    free_route = push.plan_route(start, goal_lo, goal_hi, [wall], radius)
+    assert max(p[0] for p in free_route) > 0.06  # unconstrained, it goes round the +x end
+    base, limit = np.array([-1.0, 0.15]), 1.02
+    route = push.plan_route(start, goal_lo, goal_hi, [wall], radius, reach=(base, limit))
+    samples = np.concatenate(
+        [np.linspace(a, b, 20) for a, b in zip(route, route[1:], strict=False)]
+    )
+    assert np.linalg.norm(samples - base, axis=1).max() <= limit + push.CELL
+    assert np.all(route[-1] >= goal_lo) and np.all(route[-1] <= goal_hi)
+    assert push.clearance(samples, [wall], radius).min() > 0.0

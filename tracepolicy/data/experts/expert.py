@@ -20,6 +20,10 @@ from .skills import CLOSE, FINGERTIP_BELOW_GRIP, OPEN, SkillContext
 
 HOVER = 0.003  # a towed dish's held side is raised this much: less drag on the table
 TOW_LOOKAHEAD = 0.05  # the rim side held faces the route this far ahead
+# How far from the robot's base a towed dish's centre may go. Past ~0.77 m (the hand leading on
+# the rim, at table height) the elbow reaches its joint limit and the tow crawls (libero_goal
+# task 5: routes round the cream cheese at x = 0.09-0.11 timed out, those at 0.05 took 197 steps).
+TOW_REACH = 0.76
 PUSHER_HALF_WIDTH = 0.012  # closed fingers, from the grip site to their face
 TRANSIT_MARGIN = 0.01  # clearance the hand keeps from other things while it crosses over them
 APPROACH_SPAN = 0.11  # the descent onto a grasp checked for collisions (approach + its jitter)
@@ -321,7 +325,12 @@ class ScriptedExpert:
         radius = min(box.half[0], box.half[1])
         goal_lo, goal_hi = self._push_goal(stage)
         route = push.plan_route(
-            scene.body_pos(stage.object)[:2], goal_lo, goal_hi, self._obstacles(stage, box), radius
+            scene.body_pos(stage.object)[:2],
+            goal_lo,
+            goal_hi,
+            self._obstacles(stage, box),
+            radius,
+            reach=(scene.robot_base_pos[:2], TOW_REACH),
         )
         ctx.log.append(f"push route {np.round(route, 3).tolist()}")
         if is_rim_object(self._category(stage.bddl_object)):

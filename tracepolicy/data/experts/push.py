@@ -15,6 +15,7 @@ CELL = 0.01
 MARGIN = 0.004  # clearance (beyond touching) a route keeps from other things
 COMFORT = 0.03  # clearance below which a cell costs extra: keeps routes off obstacles
 START_FREE = 0.03  # cells this close to the start are free (it may already touch a neighbour)
+REACH_RAMP = 0.04  # within this of the reach limit a cell costs extra: keeps the arm off full stretch
 
 
 def box_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -38,8 +39,10 @@ def plan_route(
     goal_hi: np.ndarray,
     obstacles: list,
     radius: float,
+    reach: tuple[np.ndarray, float] | None = None,
 ) -> list[np.ndarray]:
-    """Waypoints (the last one inside the goal box) for the object's centre, from `start`."""
+    """Waypoints (the last one inside the goal box) for the object's centre, from `start`.
+    `reach` (robot base xy, distance): the centre stays within that distance of the base."""
     start = np.asarray(start, dtype=float)
     lo = np.minimum(start, goal_lo) - 0.2
     hi = np.maximum(start, goal_hi) + 0.2
@@ -49,6 +52,10 @@ def plan_route(
     gap = clearance(grid.reshape(-1, 2), obstacles, radius).reshape(nx, ny)
     near_start = np.linalg.norm(grid - start, axis=-1) < START_FREE
     free = (gap > MARGIN) | near_start
+    far = np.zeros((nx, ny))  # how far past the reach ramp's start a cell is (<= 0: not near)
+    if reach is not None:
+        far = np.linalg.norm(grid - np.asarray(reach[0])[:2], axis=-1) - (reach[1] - REACH_RAMP)
+        free &= (far <= REACH_RAMP) | near_start
     in_goal = np.all((grid >= goal_lo) & (grid <= goal_hi), axis=-1)
     centre = (goal_lo + goal_hi) / 2
     goals = in_goal & free
@@ -56,6 +63,7 @@ def plan_route(
         goals = in_goal & (gap >= gap[in_goal].max() - 1e-9)
         free |= goals
     penalty = 1.0 + 4.0 * np.clip((COMFORT - gap) / COMFORT, 0.0, 1.0)
+    penalty += 4.0 * np.clip(far / REACH_RAMP, 0.0, 1.0)
     s = tuple(np.clip(np.round((start - lo) / CELL).astype(int), 0, [nx - 1, ny - 1]))
     cost = _dijkstra(free, penalty, s)
     # The reachable goal cell nearest the region's centre; ties go to the cheaper route.

@@ -82,6 +82,10 @@ class Scene:
         return self.data.site_xmat[self._eef_site].reshape(3, 3).copy()
 
     @property
+    def robot_base_pos(self) -> np.ndarray:
+        return self.body_pos("robot0_base")
+
+    @property
     def gripper_opening(self) -> float:
         """Distance between the two finger joints' positions (0 closed, ~0.08 fully open)."""
         q = self.data.qpos[self._gripper_qpos_idx]
