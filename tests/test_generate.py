@@ -141,3 +141,5 @@ def test_coverage_saves_each_attempt_and_a_rerun_only_runs_the_missing_ones(tmp_
     assert [(j.task_id, j.init_state_id) for j in ran] == [(7, 0)]
     report = json.loads((tmp_path / "expert_coverage.json").read_text())
     assert report["libero_goal"]["7"]["init_states"] == [0]
+    row = report["libero_goal"]["7"]  # merged reports say what each row measured
+    assert (row["generator"], row["seed"], row["max_steps"]) == (gen.GENERATOR_VERSION, 0, 20)

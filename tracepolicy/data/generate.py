@@ -289,6 +289,10 @@ def coverage(cfg: GenerateConfig) -> dict[int, dict]:
             "failed_init_states": [r["init_state_id"] for r in mine if not r["success"]],
             "init_states": [r["init_state_id"] for r in mine],
             "status": "coverage",
+            # The report merges runs: each row says which expert, seed and step limit it measured.
+            "generator": GENERATOR_VERSION,
+            "seed": cfg.seed,
+            "max_steps": cfg.max_steps,
         }
     path = _out_dir(cfg) / "expert_coverage.json"
     report = json.loads(path.read_text()) if path.is_file() else {}
