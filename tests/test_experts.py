@@ -121,33 +121,6 @@ def test_expert_succeeds_on_libero_spatial(task_id, init_state):
     assert [s["kind"] for s in ep.stages] == ["pick_place"]
 
 
-@pytest.mark.slow
-def test_expert_grasps_across_the_narrow_side_of_a_body_not_standing_on_its_z_axis():
-    # libero_object's ketchup stands with its own y axis up. The fingers must close horizontally
-    # across its narrowest horizontal side; choosing between its own x and y (y is up) closed
-    # them across the wider side, they landed on the bottle, and half the init states failed.
-    from tracepolicy.data.experts.affordances import object_grasp
-    from tracepolicy.data.experts.scene import Scene
-
-    env = LiberoEnv(
-        "libero_object", 4, cameras=("agentview",), resolution=32, render_profile="fast"
-    )
-    try:
-        env.reset(options={"init_state_id": 0})
-        scene = Scene(env.robosuite_env)
-        body = "ketchup_1_main"
-        mat, half = scene.body_mat(body), scene.body_frame_box(body).half
-        assert abs(mat[2, 1]) > 0.99, "the ketchup is expected to stand on its own y axis"
-        g = object_grasp(scene, body, "Ketchup ketchup_1", np.random.default_rng(0))
-        widths = {k: half[k] for k in (0, 2)}  # its two horizontal axes
-        narrow = mat[:2, min(widths, key=widths.get)]
-        assert abs(g.finger_dir @ narrow) > 0.99  # fingers close along it (horizontal, 2-D)
-        ep = attempt(env, 0, seed=0)
-    finally:
-        env.close()
-    assert ep.success, ep.log
-
-
 def test_demos_differ_across_seeds():
     env = _env(8)
     a = attempt(env, 0, seed=1)

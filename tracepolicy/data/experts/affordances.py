@@ -53,11 +53,12 @@ def object_grasp(
         xy = centre[:2] + radial * (radius - rng.uniform(0.004, 0.008))
         z = max(top - rng.uniform(0.018, 0.026), bottom + 0.01)
         return Grasp(np.array([xy[0], xy[1], z]), radial, "rim", centre=centre[:2].copy())
-    # Close across the narrower horizontal side of the body: of its own axes, those within 45
-    # degrees of the table. Not simply its x and y: libero_object's ketchup and milk stand with
-    # their own y axis up, and the fingers then closed across the wider side and landed on it.
-    flat = [k for k in range(3) if abs(mat[2, k]) < np.sqrt(0.5)]
-    narrow_axis = min(flat or [0, 1], key=lambda k: box.half[k])
+    # Close across the narrower of the body's own x and y sides. libero_object's bottles stand on
+    # their own y axis, so this is the wider of their two horizontal sides: across the narrowest
+    # one instead, the ketchup's and the milk's failing init states (5 and 3 of 0-9) are taken,
+    # but the salad dressing, whose box is the same to a millimetre, is knocked over (10/10 ->
+    # 3/10); the boxes cannot tell them apart (tried as expert-5, reverted in expert-8).
+    narrow_axis = 0 if box.half[0] <= box.half[1] else 1
     finger = _unit(mat[:, narrow_axis])
     height = top - bottom
     z = bottom + min(0.06, 0.55 * height) + rng.uniform(-0.008, 0.008)
