@@ -24,7 +24,6 @@ TOW_LOOKAHEAD = 0.05  # the rim side held faces the route this far ahead
 # the rim, at table height) the elbow reaches its joint limit and the tow crawls (libero_goal
 # task 5: routes round the cream cheese at x = 0.09-0.11 timed out, those at 0.05 took 197 steps).
 TOW_REACH = 0.76
-FAR_PLACE = 0.72  # a dish set down further than this from the robot's base is held by its near side
 PUSHER_HALF_WIDTH = 0.012  # closed fingers, from the grip site to their face
 TRANSIT_MARGIN = 0.01  # clearance the hand keeps from other things while it crosses over them
 APPROACH_SPAN = 0.11  # the descent onto a grasp checked for collisions (approach + its jitter)
@@ -87,9 +86,8 @@ class ScriptedExpert:
     def _pick(self, stage: Stage):
         scene, ctx = self.scene, self.ctx
         category = self._category(stage.bddl_object)
-        toward = self._far_place_side(stage, category)
         for _attempt in range(3):
-            g = object_grasp(scene, stage.object, category, self.rng, toward=toward)
+            g = object_grasp(scene, stage.object, category, self.rng)
             obstacles = scene.obstacle_boxes(self._scene_bodies(), exclude=[stage.object])
             g = self._clear_grasp(g, obstacles)
             ok = yield from skills.grasp(ctx, g, stage.object, via=self._grasp_route(g, obstacles))
@@ -105,23 +103,6 @@ class ScriptedExpert:
             ctx.log.append(f"grasp of {stage.object} failed, retrying")
             yield from skills.release(ctx, retreat=0.06)
         return False
-
-    def _far_place_side(self, stage: Stage, category: str) -> np.ndarray | None:
-        """For a dish set down far from the robot: the rim side to hold, the one that will face
-        the robot there (None: the default side). Held by the far side, the hand ends up a rim's
-        radius further out and the arm stalls at full stretch (libero_spatial task 6's plate)."""
-        if not is_rim_object(category) or stage.kind != "pick_place":
-            return None
-        scene, target = self.scene, stage.target
-        if target in self.env.object_sites_dict and scene.has_site(target):
-            dest = scene.site_pos(target)[:2]
-        else:
-            dest = scene.body_pos(scene.object_body(target))[:2]
-        base = scene.robot_base_pos[:2]
-        if np.linalg.norm(dest - base) <= FAR_PLACE:
-            return None
-        self.ctx.log.append(f"far placement ({np.linalg.norm(dest - base):.2f} m): near side")
-        return _unit(base - dest)
 
     def _descent_penetration(self, g: Grasp, obstacles: list) -> float:
         """How deep the hand would go into `obstacles` coming straight down onto `g`."""
