@@ -103,8 +103,8 @@ def test_expert_succeeds(task_id):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task_id,init_state", [(0, 0), (7, 0)])
-def test_expert_succeeds_on_libero_spatial(task_id, init_state):
+@pytest.mark.parametrize("task_id", [0, 7])
+def test_expert_succeeds_on_libero_spatial(task_id):
     # The same skills on another suite's scene, planned from its BDDL goal with no per-task code.
     # Task 7 (the bowl on the stove, set down on the plate) needs the placement to hold the bowl
     # over the plate's origin while lowering: the carry's momentum used to move it ~3 cm off,
@@ -113,7 +113,7 @@ def test_expert_succeeds_on_libero_spatial(task_id, init_state):
         "libero_spatial", task_id, cameras=("agentview",), resolution=32, render_profile="fast"
     )
     try:
-        ep = attempt(env, init_state, seed=0)
+        ep = attempt(env, 0, seed=0)
     finally:
         env.close()
     assert ep.success, ep.log

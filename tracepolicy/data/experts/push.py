@@ -15,9 +15,8 @@ CELL = 0.01
 MARGIN = 0.004  # clearance (beyond touching) a route keeps from other things
 COMFORT = 0.03  # clearance below which a cell costs extra: keeps routes off obstacles
 START_FREE = 0.03  # cells this close to the start are free (it may already touch a neighbour)
-REACH_RAMP = (
-    0.04  # within this of the reach limit a cell costs extra: keeps the arm off full stretch
-)
+# Within this of the reach limit a cell costs extra: keeps the arm off full stretch.
+REACH_RAMP = 0.04
 
 
 def box_distance(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
