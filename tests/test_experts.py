@@ -120,6 +120,84 @@ def test_expert_succeeds_on_libero_spatial(task_id):
     assert [s["kind"] for s in ep.stages] == ["pick_place"]
 
 
+@pytest.mark.slow
+def test_far_bowl_is_taken_by_a_rim_side_within_reach():
+    # libero_spatial task 6: the bowl next to the cookie box stands ~0.8 m from the robot's base.
+    # Taken by its default (+y) rim side there, the arm comes down at full stretch, the elbow at
+    # its joint limit, and the carry crawls out of the 220 steps (init state 3 timed out).
+    from tracepolicy.data.experts import expert as expert_module
+
+    env = LiberoEnv(
+        "libero_spatial", 6, cameras=("agentview",), resolution=32, render_profile="fast"
+    )
+    try:
+        env.reset(options={"init_state_id": 3})
+        spec = env.spec_task
+        ex = expert_module.ScriptedExpert(env.robosuite_env, 3, spec.name, spec.language)
+        scene, stage = ex.scene, ex.stages[0]
+        bowl = scene.world_box(stage.object).center[:2]
+        base = scene.robot_base_pos[:2]
+        assert np.linalg.norm(bowl - base) > expert_module.PICK_REACH  # the case this is about
+        g, obstacles = ex.choose_grasp(stage)
+        assert np.linalg.norm(g.pos[:2] - base) <= expert_module.PICK_REACH + 1e-6
+        assert ex._descent_penetration(g, obstacles) <= expert_module.GRASP_TOLERANCE
+        ep = attempt(env, 3, seed=3)
+    finally:
+        env.close()
+    assert ep.success, ep.log
+
+
+@pytest.mark.slow
+def test_bowl_put_in_a_drawer_is_held_where_the_hand_clears_the_cabinet():
+    # libero_10 task 3: the bowl goes into the open bottom drawer, then the drawer is pushed shut.
+    # Held by its default (+y) rim side, the hand's length runs into the cabinet's front over
+    # the drawer, the bowl is left hanging on the drawer's wall, and the drawer cannot close.
+    from tracepolicy.data.experts import expert as expert_module
+    from tracepolicy.data.experts.affordances import object_grasp
+    from tracepolicy.data.generate import GenerateConfig, Job, _job_seed
+
+    env = LiberoEnv("libero_10", 3, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        env.reset(options={"init_state_id": 0})
+        spec = env.spec_task
+        ex = expert_module.ScriptedExpert(env.robosuite_env, 0, spec.name, spec.language)
+        stage = ex.stages[0]
+        assert [s.kind for s in ex.stages] == ["pick_place", "close"]
+        place = ex._resting_place(stage)
+        obstacles = ex.scene.obstacle_boxes(ex._scene_bodies(), exclude=[stage.object])
+        default = object_grasp(ex.scene, stage.object, ex._category(stage.bddl_object), ex.rng)
+        assert ex._placing_penetration(default, obstacles, place) > 0.05  # the case this is about
+        g, _ = ex.choose_grasp(stage)
+        assert ex._placing_penetration(g, obstacles, place) <= expert_module.GRASP_TOLERANCE
+        assert ex._descent_penetration(g, obstacles) <= expert_module.GRASP_TOLERANCE
+        # The attempt the coverage run makes on init state 3 (0 of init states 0-4 before, 2 now).
+        seed = _job_seed(GenerateConfig(suite="libero_10"), Job(3, 3, 0))
+        ep = attempt(env, 3, seed=seed)
+    finally:
+        env.close()
+    assert ep.success, ep.log
+    assert [s["kind"] for s in ep.stages] == ["pick_place", "close"]
+
+
+def test_pitched_orientation_leans_the_fingers_forward():
+    from scipy.spatial.transform import Rotation
+
+    from tracepolicy.data.experts import skills
+
+    forward, pitch = np.array([0.6, 0.8]), np.radians(35)
+    yaw = skills.yaw_for_fingers(np.array([-forward[1], forward[0]]))  # fingers across the push
+    mat = skills.pitched_orientation(forward, pitch, yaw)
+    assert np.allclose(mat.T @ mat, np.eye(3), atol=1e-9) and np.isclose(np.linalg.det(mat), 1.0)
+    pointing = mat[:, 2]  # the eef z axis: where the fingers point
+    assert np.isclose(pointing[2], -np.cos(pitch))
+    assert np.allclose(pointing[:2], np.sin(pitch) * forward)
+    # The fingers (closing along the eef x axis) still close horizontally across the push, as
+    # the top-down hand's at `yaw` do.
+    down = Rotation.from_euler("z", yaw).as_matrix() @ skills.TOP_DOWN
+    assert abs(mat[2, 0]) < 1e-9 and np.isclose(abs(mat[:, 0] @ down[:, 0]), 1.0)
+    assert abs(mat[:2, 0] @ forward) < 1e-9
+
+
 def test_demos_differ_across_seeds():
     env = _env(8)
     a = attempt(env, 0, seed=1)

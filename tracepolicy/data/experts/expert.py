@@ -24,6 +24,11 @@ TOW_LOOKAHEAD = 0.05  # the rim side held faces the route this far ahead
 # the rim, at table height) the elbow reaches its joint limit and the tow crawls (libero_goal
 # task 5: routes round the cream cheese at x = 0.09-0.11 timed out, those at 0.05 took 197 steps).
 TOW_REACH = 0.76
+# How far from the base a rim grasp may be taken (the top-down hand, any height from the table to
+# the cabinet top). Further out the arm comes down onto it at full stretch, the elbow at its joint
+# limit, and then lifts and carries at a crawl (libero_spatial task 6: the bowl next to the cookie
+# box at 0.78-0.82 m, 22/50 in time; task 9, the bowl on the cabinet, failed from 0.749 m).
+PICK_REACH = 0.75
 PUSHER_HALF_WIDTH = 0.012  # closed fingers, from the grip site to their face
 TRANSIT_MARGIN = 0.01  # clearance the hand keeps from other things while it crosses over them
 APPROACH_SPAN = 0.11  # the descent onto a grasp checked for collisions (approach + its jitter)
@@ -32,6 +37,7 @@ GRASP_CLEARANCE = 0.004  # an alternative grasp must keep this clear of everythi
 RIM_TURNS = np.radians(np.arange(-180, 180, 15))  # other places round a dish's rim
 FINGER_TURNS = (0.0, -0.3, 0.3, -0.6, 0.6, -0.8, 0.8)  # fingers turned off the rim's normal
 TILTS = (0.0, -0.3, 0.3)  # the hand leaning about the finger axis
+CLOSE_PITCH = np.radians(35)  # a drawer is pushed shut with the fingers leaning this far forward
 SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from under something
 
 
@@ -87,9 +93,7 @@ class ScriptedExpert:
         scene, ctx = self.scene, self.ctx
         category = self._category(stage.bddl_object)
         for _attempt in range(3):
-            g = object_grasp(scene, stage.object, category, self.rng)
-            obstacles = scene.obstacle_boxes(self._scene_bodies(), exclude=[stage.object])
-            g = self._clear_grasp(g, obstacles)
+            g, obstacles = self.choose_grasp(stage, category)
             ok = yield from skills.grasp(ctx, g, stage.object, via=self._grasp_route(g, obstacles))
             if ok:
                 yield from self._slide_out(stage, g, obstacles)
@@ -104,6 +108,14 @@ class ScriptedExpert:
             yield from skills.release(ctx, retreat=0.06)
         return False
 
+    def choose_grasp(self, stage: Stage, category: str | None = None) -> tuple[Grasp, list]:
+        """The grasp a pick of `stage.object` goes for (drawn at random, then moved clear of
+        the other bodies and within reach), and those bodies' boxes."""
+        category = category or self._category(stage.bddl_object)
+        g = object_grasp(self.scene, stage.object, category, self.rng)
+        obstacles = self.scene.obstacle_boxes(self._scene_bodies(), exclude=[stage.object])
+        return self._clear_grasp(g, obstacles, self._resting_place(stage)), obstacles
+
     def _descent_penetration(self, g: Grasp, obstacles: list) -> float:
         """How deep the hand would go into `obstacles` coming straight down onto `g`."""
         mat = skills.top_down_orientation(g.finger_dir, g.tilt)
@@ -112,16 +124,46 @@ class ScriptedExpert:
             for dz in np.arange(0.0, APPROACH_SPAN + 1e-9, 0.01)
         )
 
-    def _clear_grasp(self, g: Grasp, obstacles: list) -> Grasp:
+    def _reach_excess(self, g: Grasp) -> float:
+        """How far (m) beyond `PICK_REACH` from the robot's base the hand must go to take `g`."""
+        return max(
+            0.0, float(np.linalg.norm(g.pos[:2] - self.scene.robot_base_pos[:2])) - PICK_REACH
+        )
+
+    def _misplacement(self, g: Grasp, obstacles: list, place) -> float:
+        """What keeps a rim grasp from carrying its dish well (0: nothing): metres beyond reach
+        plus how deep the hand would go into things while setting the dish down."""
+        placing = self._placing_penetration(g, obstacles, place)
+        return self._reach_excess(g) + (placing if placing > GRASP_TOLERANCE else 0.0)
+
+    def _placing_penetration(self, g: Grasp, obstacles: list, place) -> float:
+        """How deep the hand holding the object by `g` would go into `obstacles` while setting
+        it down at `place` (`_resting_place`), from 1 cm above the final pose to `APPROACH_SPAN`
+        above it (a hand whose length runs into a cabinet's front over its drawer)."""
+        if place is None or g.centre is None:
+            return -np.inf
+        xy, rise = place
+        pos = np.array([*(xy + g.pos[:2] - g.centre), g.pos[2] + rise])
+        mat = skills.top_down_orientation(g.finger_dir, g.tilt)
+        return max(
+            self.scene.hand_penetration(pos + [0, 0, dz], mat, obstacles)
+            for dz in np.arange(0.01, APPROACH_SPAN + 1e-9, 0.01)
+        )
+
+    def _clear_grasp(self, g: Grasp, obstacles: list, place=None) -> Grasp:
         """`g`, or when the hand coming down onto it would hit something (an open drawer over a
-        bowl), the nearest variant whose descent is clear: elsewhere round a dish's rim, the
-        fingers turned off the rim's normal, the hand leaning about the finger axis."""
+        bowl), or a dish held there could not be carried well (beyond the arm's easy reach, or
+        the hand would run into things setting it down at `place`), the nearest variant whose
+        descent is clear and, among those, the least misplaced: elsewhere round a dish's rim,
+        the fingers turned off the rim's normal, the hand leaning about the finger axis."""
         pen = self._descent_penetration(g, obstacles)
-        if pen <= GRASP_TOLERANCE:
+        rim = g.kind == "rim" and g.centre is not None
+        far = self._misplacement(g, obstacles, place) if rim else 0.0
+        if pen <= GRASP_TOLERANCE and far == 0.0:
             return g
-        turns = RIM_TURNS if g.kind == "rim" and g.centre is not None else (0.0,)
+        turns = RIM_TURNS if rim else (0.0,)
         fingers = FINGER_TURNS if g.kind == "rim" else FINGER_TURNS[:3]
-        best, best_key = g, (1, pen)
+        best, best_key = g, ((0, far, 0.0) if pen <= GRASP_TOLERANCE else (1, pen))
         for a in turns:
             xy = g.pos[:2] if g.centre is None else g.centre + _rotated(g.pos[:2] - g.centre, a)
             pos = np.array([*xy, g.pos[2]])
@@ -130,13 +172,21 @@ class ScriptedExpert:
                 for tilt in TILTS:
                     cand = Grasp(pos, finger, g.kind, tilt, g.centre)
                     p = self._descent_penetration(cand, obstacles)
-                    # Clear ones by how little they turn; otherwise the least deep.
-                    key = (0, abs(a) + abs(f) + abs(tilt) + p) if p <= -GRASP_CLEARANCE else (1, p)
+                    # Clear ones by misplacement, then by how little they turn; else the least deep.
+                    key = (
+                        (
+                            0,
+                            self._misplacement(cand, obstacles, place) if rim else 0.0,
+                            abs(a) + abs(f) + abs(tilt) + p,
+                        )
+                        if p <= -GRASP_CLEARANCE
+                        else (1, p)
+                    )
                     if key < best_key:
                         best, best_key = cand, key
         moved = np.linalg.norm(best.pos[:2] - g.pos[:2])
         self.ctx.log.append(
-            f"grasp descent {pen:.3f} deep: moved {moved:.3f} m, fingers "
+            f"grasp descent {pen:.3f} deep, misplaced by {far:.3f}: moved {moved:.3f} m, fingers "
             f"{np.degrees(np.arctan2(*best.finger_dir[::-1])):.0f} deg, tilt {best.tilt:.1f}, "
             f"now {self._descent_penetration(best, obstacles):.3f}"
         )
@@ -256,6 +306,25 @@ class ScriptedExpert:
                     return True
         ctx.log.append("nothing clear to slide out to")
         return False
+
+    def _resting_place(self, stage: Stage) -> tuple[np.ndarray, float] | None:
+        """For a placement: where the object's origin will be set down (xy, before the random
+        jitter of `_placement`) and how far its bottom rises from where it is now to where it
+        will rest (a drawer's floor, a plate's top); None for other stages."""
+        scene, target = self.scene, stage.target
+        if stage.kind != "pick_place" or not target:
+            return None
+        if target in self.env.object_sites_dict and scene.has_site(target):
+            pos = scene.site_pos(target)
+            half = np.abs(scene.site_mat(target) @ scene.site_size(target))
+            inside = stage.predicate and stage.predicate[0] == "in"
+            xy, rest = pos[:2], (pos[2] - half[2] if inside else pos[2])
+        else:
+            body = scene.object_body(target)
+            on = stage.predicate and stage.predicate[0] == "on"
+            box = scene.world_box(body)
+            xy, rest = (scene.body_pos(body)[:2] if on else box.center[:2]), box.hi[2]
+        return xy, float(rest - scene.world_box(stage.object).lo[2])
 
     def _placement(self, stage: Stage) -> tuple[np.ndarray, float, float]:
         """(object xy target, lowest bottom z, top of the obstacle to clear) for a placement."""
@@ -497,9 +566,12 @@ class ScriptedExpert:
                 yield from skills.hold(ctx, 6, OPEN)
                 yield from skills.move_to(ctx, scene.eef_pos + pull * 0.08, tol=0.02, max_steps=30)
             else:
+                # Push with the closed fingers, the hand pitched so they lead: pushed straight
+                # down-pointing, a low drawer's last centimetres bring the forearm onto the
+                # cabinet's front (libero_10 task 3 stopped 6 cm short).
                 ctx.gripper = CLOSE
-                ctx.orientation = None
                 ctx.yaw = skills.yaw_for_fingers(np.array([-pull[1], pull[0]]))
+                ctx.orientation = skills.pitched_orientation(-pull, CLOSE_PITCH, ctx.yaw)
                 front = handle + pull * 0.04
                 yield from skills.move_to(ctx, front + np.array([0, 0, 0.08]), tol=0.015)
                 yield from skills.move_to(ctx, front, tol=0.01, speed=0.6)

@@ -66,6 +66,15 @@ def top_down_orientation(finger_dir: np.ndarray, tilt: float = 0.0) -> np.ndarra
     return yaw @ TOP_DOWN @ Rotation.from_euler("x", tilt).as_matrix()
 
 
+def pitched_orientation(forward: np.ndarray, pitch: float, yaw: float) -> np.ndarray:
+    """The top-down gripper at `yaw`, its fingers then leaning `pitch` radians towards the
+    horizontal direction `forward` (the wrist stays behind the fingertips)."""
+    f = np.array([forward[0], forward[1], 0.0]) / np.linalg.norm(forward[:2])
+    axis = np.array([f[1], -f[0], 0.0])  # turns the pointing (eef z, down) towards `forward`
+    down = Rotation.from_euler("z", yaw).as_matrix() @ TOP_DOWN
+    return Rotation.from_rotvec(axis * pitch).as_matrix() @ down
+
+
 def side_orientation(scene: Scene, pointing: np.ndarray, tilt: float = 0.0) -> np.ndarray:
     """An eef rotation pointing the gripper along `pointing` (horizontal), the fingers closing
     vertically when `tilt` = 0 and tilted by `tilt` radians towards the horizontal: the hand is
