@@ -166,9 +166,9 @@ def test_bowl_put_in_a_drawer_is_held_where_the_hand_clears_the_cabinet():
         place = ex._resting_place(stage)
         obstacles = ex.scene.obstacle_boxes(ex._scene_bodies(), exclude=[stage.object])
         default = object_grasp(ex.scene, stage.object, ex._category(stage.bddl_object), ex.rng)
-        assert ex._placing_penetration(default, obstacles, place) > 0.05  # the case this is about
+        assert ex._placing_penetration(default, place) > 0.05  # the case this is about
         g, _ = ex.choose_grasp(stage)
-        assert ex._placing_penetration(g, obstacles, place) <= expert_module.GRASP_TOLERANCE
+        assert ex._placing_penetration(g, place) <= expert_module.GRASP_TOLERANCE
         assert ex._descent_penetration(g, obstacles) <= expert_module.GRASP_TOLERANCE
         # The attempt the coverage run makes on init state 3 (0 of init states 0-4 before, 2 now).
         seed = _job_seed(GenerateConfig(suite="libero_10"), Job(3, 3, 0))

@@ -130,23 +130,23 @@ class ScriptedExpert:
             0.0, float(np.linalg.norm(g.pos[:2] - self.scene.robot_base_pos[:2])) - PICK_REACH
         )
 
-    def _misplacement(self, g: Grasp, obstacles: list, place) -> float:
+    def _misplacement(self, g: Grasp, place) -> float:
         """What keeps a rim grasp from carrying its dish well (0: nothing): metres beyond reach
         plus how deep the hand would go into things while setting the dish down."""
-        placing = self._placing_penetration(g, obstacles, place)
+        placing = self._placing_penetration(g, place)
         return self._reach_excess(g) + (placing if placing > GRASP_TOLERANCE else 0.0)
 
-    def _placing_penetration(self, g: Grasp, obstacles: list, place) -> float:
-        """How deep the hand holding the object by `g` would go into `obstacles` while setting
-        it down at `place` (`_resting_place`), from 1 cm above the final pose to `APPROACH_SPAN`
-        above it (a hand whose length runs into a cabinet's front over its drawer)."""
+    def _placing_penetration(self, g: Grasp, place) -> float:
+        """How deep the hand holding the object by `g` would go into the things round `place`
+        (`_resting_place`) while setting it down there, from 1 cm above the final pose to
+        `APPROACH_SPAN` above it (a hand whose length runs into the drawer above)."""
         if place is None or g.centre is None:
             return -np.inf
-        xy, rise = place
+        xy, rise, around = place
         pos = np.array([*(xy + g.pos[:2] - g.centre), g.pos[2] + rise])
         mat = skills.top_down_orientation(g.finger_dir, g.tilt)
         return max(
-            self.scene.hand_penetration(pos + [0, 0, dz], mat, obstacles)
+            self.scene.hand_penetration(pos + [0, 0, dz], mat, around)
             for dz in np.arange(0.01, APPROACH_SPAN + 1e-9, 0.01)
         )
 
@@ -158,7 +158,7 @@ class ScriptedExpert:
         the fingers turned off the rim's normal, the hand leaning about the finger axis."""
         pen = self._descent_penetration(g, obstacles)
         rim = g.kind == "rim" and g.centre is not None
-        far = self._misplacement(g, obstacles, place) if rim else 0.0
+        far = self._misplacement(g, place) if rim else 0.0
         if pen <= GRASP_TOLERANCE and far == 0.0:
             return g
         turns = RIM_TURNS if rim else (0.0,)
@@ -176,7 +176,7 @@ class ScriptedExpert:
                     key = (
                         (
                             0,
-                            self._misplacement(cand, obstacles, place) if rim else 0.0,
+                            self._misplacement(cand, place) if rim else 0.0,
                             abs(a) + abs(f) + abs(tilt) + p,
                         )
                         if p <= -GRASP_CLEARANCE
@@ -307,10 +307,12 @@ class ScriptedExpert:
         ctx.log.append("nothing clear to slide out to")
         return False
 
-    def _resting_place(self, stage: Stage) -> tuple[np.ndarray, float] | None:
+    def _resting_place(self, stage: Stage) -> tuple[np.ndarray, float, list] | None:
         """For a placement: where the object's origin will be set down (xy, before the random
-        jitter of `_placement`) and how far its bottom rises from where it is now to where it
-        will rest (a drawer's floor, a plate's top); None for other stages."""
+        jitter of `_placement`), how far its bottom rises from where it is now to where it will
+        rest (a drawer's floor, a plate's top), and the boxes of the things round it. The body
+        it is set into or onto is not among them (the hand may touch a drawer's own front wall
+        as the object comes to rest: `lower_until_contact` stops there); None for other stages."""
         scene, target = self.scene, stage.target
         if stage.kind != "pick_place" or not target:
             return None
@@ -319,12 +321,16 @@ class ScriptedExpert:
             half = np.abs(scene.site_mat(target) @ scene.site_size(target))
             inside = stage.predicate and stage.predicate[0] == "in"
             xy, rest = pos[:2], (pos[2] - half[2] if inside else pos[2])
+            holder = scene.site_body(target)
         else:
-            body = scene.object_body(target)
+            holder = scene.object_body(target)
             on = stage.predicate and stage.predicate[0] == "on"
-            box = scene.world_box(body)
-            xy, rest = (scene.body_pos(body)[:2] if on else box.center[:2]), box.hi[2]
-        return xy, float(rest - scene.world_box(stage.object).lo[2])
+            box = scene.world_box(holder)
+            xy, rest = (scene.body_pos(holder)[:2] if on else box.center[:2]), box.hi[2]
+        around = scene.obstacle_boxes(
+            self._scene_bodies(), exclude=[stage.object], leave_out=[holder]
+        )
+        return xy, float(rest - scene.world_box(stage.object).lo[2]), around
 
     def _placement(self, stage: Stage) -> tuple[np.ndarray, float, float]:
         """(object xy target, lowest bottom z, top of the obstacle to clear) for a placement."""

@@ -104,6 +104,9 @@ class Scene:
     def site_mat(self, site: str) -> np.ndarray:
         return self.data.site(site).xmat.reshape(3, 3).copy()
 
+    def site_body(self, site: str) -> str:
+        return self._name(mujoco.mjtObj.mjOBJ_BODY, self.model.site(site).bodyid[0])
+
     def site_size(self, site: str) -> np.ndarray:
         return self.model.site(site).size.copy()
 
@@ -194,10 +197,14 @@ class Scene:
             self._geom_cache["_hand_boxes"] = boxes
         return self._geom_cache["_hand_boxes"]
 
-    def obstacle_boxes(self, bodies: list[str], exclude: list[str] = ()) -> list[Box]:
+    def obstacle_boxes(
+        self, bodies: list[str], exclude: list[str] = (), leave_out: list[str] = ()
+    ) -> list[Box]:
         """World boxes of each collision geom of `bodies` (subtrees), leaving out the subtrees
-        of `exclude` (the thing being manipulated)."""
+        of `exclude` (the thing being manipulated) and the geoms of the bodies `leave_out`
+        (without their subtrees)."""
         skip = set().union(*[self._subtree(b) for b in exclude]) if exclude else set()
+        skip |= {self.body_id(b) for b in leave_out}
         out = []
         for body in bodies:
             for g in self.collision_geoms(body):
