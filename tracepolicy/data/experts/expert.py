@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import heapq
 from collections.abc import Iterator
+from typing import NamedTuple
 
 import numpy as np
 
@@ -39,6 +40,17 @@ FINGER_TURNS = (0.0, -0.3, 0.3, -0.6, 0.6, -0.8, 0.8)  # fingers turned off the 
 TILTS = (0.0, -0.3, 0.3)  # the hand leaning about the finger axis
 CLOSE_PITCH = np.radians(35)  # a drawer is pushed shut with the fingers leaning this far forward
 SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from under something
+
+
+class Place(NamedTuple):
+    """Where a placement puts its object, before any random jitter."""
+
+    xy: np.ndarray  # where the object's origin goes
+    floor: float  # the lowest its bottom is lowered to
+    rest: float  # the height its bottom comes to rest at
+    top: float  # the top it must clear on the way
+    holder: str  # the body the place belongs to (the drawer of a region, the plate)
+    half: np.ndarray | None  # a region site's half extents; None for a body
 
 
 def _rotated(v: np.ndarray, angle: float) -> np.ndarray:
@@ -158,12 +170,12 @@ class ScriptedExpert:
         the fingers turned off the rim's normal, the hand leaning about the finger axis."""
         pen = self._descent_penetration(g, obstacles)
         rim = g.kind == "rim" and g.centre is not None
-        far = self._misplacement(g, place) if rim else 0.0
-        if pen <= GRASP_TOLERANCE and far == 0.0:
+        misplaced = self._misplacement(g, place) if rim else 0.0
+        if pen <= GRASP_TOLERANCE and misplaced == 0.0:
             return g
         turns = RIM_TURNS if rim else (0.0,)
-        fingers = FINGER_TURNS if g.kind == "rim" else FINGER_TURNS[:3]
-        best, best_key = g, ((0, far, 0.0) if pen <= GRASP_TOLERANCE else (1, pen))
+        fingers = FINGER_TURNS if rim else FINGER_TURNS[:3]
+        best, best_key = g, ((0, misplaced, 0.0) if pen <= GRASP_TOLERANCE else (1, pen))
         for a in turns:
             xy = g.pos[:2] if g.centre is None else g.centre + _rotated(g.pos[:2] - g.centre, a)
             pos = np.array([*xy, g.pos[2]])
@@ -186,7 +198,7 @@ class ScriptedExpert:
                         best, best_key = cand, key
         moved = np.linalg.norm(best.pos[:2] - g.pos[:2])
         self.ctx.log.append(
-            f"grasp descent {pen:.3f} deep, misplaced by {far:.3f}: moved {moved:.3f} m, fingers "
+            f"grasp descent {pen:.3f} deep, misplaced by {misplaced:.3f}: moved {moved:.3f} m, fingers "
             f"{np.degrees(np.arctan2(*best.finger_dir[::-1])):.0f} deg, tilt {best.tilt:.1f}, "
             f"now {self._descent_penetration(best, obstacles):.3f}"
         )
@@ -307,47 +319,44 @@ class ScriptedExpert:
         ctx.log.append("nothing clear to slide out to")
         return False
 
-    def _resting_place(self, stage: Stage) -> tuple[np.ndarray, float, list] | None:
-        """For a placement: where the object's origin will be set down (xy, before the random
-        jitter of `_placement`), how far its bottom rises from where it is now to where it will
-        rest (a drawer's floor, a plate's top), and the boxes of the things round it. The body
-        it is set into or onto is not among them (the hand may touch a drawer's own front wall
-        as the object comes to rest: `lower_until_contact` stops there); None for other stages."""
+    def _place(self, stage: Stage) -> Place:
+        """The place a placement stage aims at (a region site or a body)."""
         scene, target = self.scene, stage.target
-        if stage.kind != "pick_place" or not target:
-            return None
+        pred = stage.predicate[0] if stage.predicate else None
         if target in self.env.object_sites_dict and scene.has_site(target):
             pos = scene.site_pos(target)
             half = np.abs(scene.site_mat(target) @ scene.site_size(target))
-            inside = stage.predicate and stage.predicate[0] == "in"
-            xy, rest = pos[:2], (pos[2] - half[2] if inside else pos[2])
-            holder = scene.site_body(target)
-        else:
-            holder = scene.object_body(target)
-            on = stage.predicate and stage.predicate[0] == "on"
-            box = scene.world_box(holder)
-            xy, rest = (scene.body_pos(holder)[:2] if on else box.center[:2]), box.hi[2]
-        around = scene.obstacle_boxes(
-            self._scene_bodies(), exclude=[stage.object], leave_out=[holder]
-        )
-        return xy, float(rest - scene.world_box(stage.object).lo[2]), around
-
-    def _placement(self, stage: Stage) -> tuple[np.ndarray, float, float]:
-        """(object xy target, lowest bottom z, top of the obstacle to clear) for a placement."""
-        scene, target = self.scene, stage.target
-        if target in self.env.object_sites_dict and scene.has_site(target):
-            pos = scene.site_pos(target)
-            half = np.abs(scene.site_mat(target) @ scene.site_size(target))
-            xy = pos[:2] + self.rng.uniform(-0.3, 0.3, size=2) * np.minimum(half[:2], 0.02)
-            if stage.predicate and stage.predicate[0] == "in":
-                return xy, pos[2] - half[2], pos[2] + half[2]
-            return xy, pos[2], pos[2] + half[2]
+            floor = pos[2] - half[2] if pred == "in" else pos[2]
+            return Place(pos[:2], floor, floor, pos[2] + half[2], scene.site_body(target), half)
         body = scene.object_body(target)
         box = scene.world_box(body)
         # LIBERO's On compares body origins (within 3 cm), which need not be the geometry's centre.
-        on = stage.predicate and stage.predicate[0] == "on"
-        xy = scene.body_pos(body)[:2] if on else box.center[:2]
-        return xy + self.rng.uniform(-0.004, 0.004, size=2), box.lo[2], box.hi[2]
+        xy = scene.body_pos(body)[:2] if pred == "on" else box.center[:2]
+        return Place(xy, box.lo[2], box.hi[2], box.hi[2], body, None)
+
+    def _resting_place(self, stage: Stage) -> tuple[np.ndarray, float, list] | None:
+        """For a placement: where the object's origin will be set down (before the jitter of
+        `_placement`), how far its bottom rises from where it is now to where it will rest (a
+        drawer's floor, a plate's top), and the boxes of the things round it. The body it is set
+        into or onto is not among them (the hand may touch a drawer's own front wall as the
+        object comes to rest: `lower_until_contact` stops there); None for other stages."""
+        if stage.kind != "pick_place" or not stage.target:
+            return None
+        place = self._place(stage)
+        around = self.scene.obstacle_boxes(
+            self._scene_bodies(), exclude=[stage.object], leave_out=[place.holder]
+        )
+        rise = float(place.rest - self.scene.world_box(stage.object).lo[2])
+        return place.xy, rise, around
+
+    def _placement(self, stage: Stage) -> tuple[np.ndarray, float, float]:
+        """(object xy target, lowest bottom z, top of the obstacle to clear) for a placement."""
+        place = self._place(stage)
+        if place.half is not None:
+            jitter = self.rng.uniform(-0.3, 0.3, size=2) * np.minimum(place.half[:2], 0.02)
+        else:
+            jitter = self.rng.uniform(-0.004, 0.004, size=2)
+        return place.xy + jitter, place.floor, place.top
 
     def _pick_place(self, stage: Stage):
         scene, ctx = self.scene, self.ctx
