@@ -179,6 +179,63 @@ def test_bowl_put_in_a_drawer_is_held_where_the_hand_clears_the_cabinet():
     assert [s["kind"] for s in ep.stages] == ["pick_place", "close"]
 
 
+@pytest.mark.slow
+def test_tall_bottle_is_taken_where_the_palm_clears_its_top():
+    # libero_object task 4: the ketchup stands 14.6 cm tall, and the fingers reach ~3 cm past the
+    # palm. Taken 5.5 cm up (the old rule), the palm came down on the cap and tipped the bottle
+    # over: init state 0 failed all three grasps.
+    from tracepolicy.data.experts import expert as expert_module
+    from tracepolicy.data.experts.affordances import PALM_CLEARANCE
+    from tracepolicy.data.generate import GenerateConfig, Job, _job_seed
+
+    env = LiberoEnv(
+        "libero_object", 4, cameras=("agentview",), resolution=32, render_profile="fast"
+    )
+    try:
+        env.reset(options={"init_state_id": 0})
+        spec = env.spec_task
+        ex = expert_module.ScriptedExpert(env.robosuite_env, 0, spec.name, spec.language)
+        scene, stage = ex.scene, ex.stages[0]
+        box = scene.world_box(stage.object)
+        assert box.hi[2] - box.lo[2] > 0.13  # the case this is about
+        assert 0.02 < scene.palm_depth() < 0.05  # the Panda's fingers, measured off its geometry
+        for _ in range(5):  # every draw of the randomised grasp
+            g, _ = ex.choose_grasp(stage)
+            assert g.kind == "body"
+            assert g.pos[2] >= box.hi[2] - scene.palm_depth() - PALM_CLEARANCE - 1e-9
+        seed = _job_seed(GenerateConfig(suite="libero_object"), Job(4, 0, 0))
+        ep = attempt(env, 0, seed=seed)
+    finally:
+        env.close()
+    assert ep.success, ep.log
+    assert not any("failed" in line for line in ep.log), ep.log  # the first grasp holds
+
+
+@pytest.mark.slow
+def test_mugs_are_taken_by_the_rim():
+    # libero_10 task 4: two mugs onto two plates. A mug is ~9.5 cm across, wider than the open hand,
+    # so a grasp across its body closed on the wall's edge and let go (0 of init states 0-4). Hollow,
+    # it is taken like a bowl: the fingers straddle its wall.
+    from tracepolicy.data.experts import expert as expert_module
+    from tracepolicy.data.generate import GenerateConfig, Job, _job_seed
+
+    env = LiberoEnv("libero_10", 4, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        env.reset(options={"init_state_id": 0})
+        spec = env.spec_task
+        ex = expert_module.ScriptedExpert(env.robosuite_env, 0, spec.name, spec.language)
+        assert [s.kind for s in ex.stages] == ["pick_place", "pick_place"]
+        for stage in ex.stages:
+            assert "mug" in stage.object
+            g, _ = ex.choose_grasp(stage)
+            assert g.kind == "rim"
+        seed = _job_seed(GenerateConfig(suite="libero_10"), Job(4, 0, 0))
+        ep = attempt(env, 0, seed=seed)
+    finally:
+        env.close()
+    assert ep.success, ep.log
+
+
 def test_pitched_orientation_leans_the_fingers_forward():
     from scipy.spatial.transform import Rotation
 

@@ -1,8 +1,9 @@
 """Where and how to grasp things: per-category grasp affordances computed from collision geometry.
 
-Hollow things (bowls, plates, ramekins, pans) are taken by the rim with the fingers straddling the wall;
-a top-down grasp at their centre closes on nothing. Solid things (bottles, boxes, cans) are taken by
-the body across their narrower side. Drawers are taken by the handle (see `handle_grasp`).
+Hollow things (bowls, plates, ramekins, pans, mugs) are taken by the rim with the fingers straddling the
+wall: a top-down grasp at their centre closes on nothing, and a mug (~9.5 cm) is wider than the open hand.
+Solid things (bottles, boxes, cans) are taken by the body across their narrower side, no deeper below their
+top than the fingers reach. Drawers are taken by the handle (see `handle_grasp`).
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import numpy as np
 
 from .scene import Scene
 
-RIM_KEYWORDS = ("bowl", "plate", "ramekin", "pan", "basket")
+RIM_KEYWORDS = ("bowl", "plate", "ramekin", "pan", "basket", "mug")
+PALM_CLEARANCE = 0.012  # a body grasp keeps the palm this far above the object's top
 
 
 @dataclass(frozen=True)
@@ -54,14 +56,16 @@ def object_grasp(
         z = max(top - rng.uniform(0.018, 0.026), bottom + 0.01)
         return Grasp(np.array([xy[0], xy[1], z]), radial, "rim", centre=centre[:2].copy())
     # Close across the narrower of the body's own x and y sides. libero_object's bottles stand on
-    # their own y axis, so this is the wider of their two horizontal sides: across the narrowest
-    # one instead, the ketchup's and the milk's failing init states (5 and 3 of 0-9) are taken,
-    # but the salad dressing, whose box is the same to a millimetre, is knocked over (10/10 ->
-    # 3/10); the boxes cannot tell them apart (tried as expert-5, reverted in expert-8).
+    # their own y axis, so this is the wider of their two horizontal sides (5.3-5.6 cm for the tall
+    # ones); it fits the open hand.
     narrow_axis = 0 if box.half[0] <= box.half[1] else 1
     finger = _unit(mat[:, narrow_axis])
     height = top - bottom
     z = bottom + min(0.06, 0.55 * height) + rng.uniform(-0.008, 0.008)
+    # The fingers are only so long: closing deeper below the top than the palm allows brings the
+    # palm down on the object. Tall bottles (13-15 cm) taken 6 cm up were tipped over that way,
+    # or held only where the palm happened to stop them.
+    z = max(z, top - scene.palm_depth() - PALM_CLEARANCE)
     z = float(np.clip(z, bottom + 0.012, top - 0.012))
     xy = centre[:2] + rng.uniform(-0.004, 0.004, size=2)
     return Grasp(np.array([xy[0], xy[1], z]), finger, "body")

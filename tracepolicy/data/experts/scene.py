@@ -172,8 +172,16 @@ class Scene:
         """The gripper's collision geometry as boxes in the end effector's own frame (mesh
         vertices where it has them): one round the hand, one round the fingers (as they are
         now, e.g. open). What a planned pose of the hand occupies."""
-        if "_hand_boxes" not in self._geom_cache:
-            parts: dict[bool, list] = {True: [], False: []}
+        return list(self._hand_parts().values())
+
+    def palm_depth(self) -> float:
+        """How far the palm sits behind the grip site along the approach axis (the end effector's
+        z): a top-down grasp cannot close further than this below an object's top."""
+        return float(-self._hand_parts()["hand"].hi[2])
+
+    def _hand_parts(self) -> dict[str, Box]:
+        if "_hand_parts" not in self._geom_cache:
+            parts: dict[str, list] = {"fingers": [], "hand": []}
             for g in range(self.model.ngeom):
                 b = self.model.geom_bodyid[g]
                 if b not in self._gripper_bodies or not (
@@ -188,14 +196,14 @@ class Scene:
                 else:
                     pts = self.geom_corners([g])
                 name = self._name(mujoco.mjtObj.mjOBJ_BODY, b) or ""
-                parts["finger" in name].append(pts)
-            boxes = []
-            for pts in parts.values():
+                parts["fingers" if "finger" in name else "hand"].append(pts)
+            boxes = {}
+            for part, pts in parts.items():
                 if pts:
                     local = (np.concatenate(pts) - self.eef_pos) @ self.eef_mat
-                    boxes.append(Box(local.min(0), local.max(0)))
-            self._geom_cache["_hand_boxes"] = boxes
-        return self._geom_cache["_hand_boxes"]
+                    boxes[part] = Box(local.min(0), local.max(0))
+            self._geom_cache["_hand_parts"] = boxes
+        return self._geom_cache["_hand_parts"]
 
     def obstacle_boxes(
         self, bodies: list[str], exclude: list[str] = (), leave_out: list[str] = ()
