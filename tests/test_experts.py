@@ -236,6 +236,24 @@ def test_mugs_are_taken_by_the_rim():
     assert ep.success, ep.log
 
 
+@pytest.mark.slow
+def test_hand_leaving_a_basket_crosses_above_its_rim():
+    # libero_10 task 7: the soup, then the cream cheese, into the basket. Let go of the soup, the
+    # hand went for the cheese at the grasp's approach height, below the basket's rim, and dragged
+    # the basket 20 cm along; the cheese was then set down where the basket had been.
+    from tracepolicy.data.generate import GenerateConfig, Job, _job_seed
+
+    env = LiberoEnv("libero_10", 7, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        seed = _job_seed(GenerateConfig(suite="libero_10"), Job(7, 0, 0))
+        ep = attempt(env, 0, seed=seed)
+    finally:
+        env.close()
+    assert ep.success, ep.log
+    assert [s["kind"] for s in ep.stages] == ["pick_place", "pick_place"]
+    assert any(line.startswith("crossing at") for line in ep.log), ep.log  # the case this is about
+
+
 def test_pitched_orientation_leans_the_fingers_forward():
     from scipy.spatial.transform import Rotation
 

@@ -206,11 +206,26 @@ class ScriptedExpert:
 
     def _grasp_route(self, g: Grasp, obstacles: list, cell: float = 0.01) -> list | None:
         """Waypoints round the things in the way from where the hand is to above `g` (a 1 cm
-        grid search at that height, the hand turned as it will be); None: the straight way."""
+        grid search at that height, the hand turned as it will be, or higher where the hand
+        cannot leave at that height); None: the straight way."""
         scene = self.scene
         mat = skills.top_down_orientation(g.finger_dir, g.tilt)
         above = g.pos + np.array([0, 0, 0.095])
         start = np.array([*scene.eef_pos[:2], above[2]])
+        # A hand leaving from among things (a basket it has just let go into), which would
+        # sweep them on the straight way down to the approach height, crosses at the lowest
+        # height at which it clears them where it is: the straight way dragged the basket along.
+        rise = np.arange(above[2], scene.eef_pos[2] + 0.01, 0.01)
+        clear = [z for z in rise if scene.hand_penetration([*start[:2], z], mat, obstacles) <= 0]
+        raised = (
+            len(rise) > 1
+            and bool(clear)
+            and clear[0] > above[2]
+            and self._sweeps(scene.eef_pos, above, mat, obstacles)
+        )
+        if raised:
+            start[2] = above[2] = clear[0]
+            self.ctx.log.append(f"crossing at {clear[0]:.3f}: lower, the hand meets things here")
         # What the hand already touches at either end (turned as it will be) does not count.
         allowed = np.maximum(
             np.maximum(
@@ -229,7 +244,7 @@ class ScriptedExpert:
             return all(free(p) for p in np.linspace(a, b, n))
 
         if segment_free(start[:2], above[:2]):
-            return None
+            return [above] if raised else None
         lo = np.minimum(start[:2], above[:2]) - 0.15
         shape = tuple(
             np.ceil((np.maximum(start[:2], above[:2]) + 0.15 - lo) / cell).astype(int) + 1
@@ -274,7 +289,23 @@ class ScriptedExpert:
             route.append(pts[j])
             i = j
         self.ctx.log.append(f"grasp route {np.round(route, 3).tolist()}")
-        return [np.array([*p, above[2]]) for p in route[:-1]]
+        # Raised, the hand comes down only once it is over the grasp.
+        return [np.array([*p, above[2]]) for p in (route if raised else route[:-1])]
+
+    def _sweeps(self, a, b, mat: np.ndarray, obstacles: list, step: float = 0.01) -> bool:
+        """Whether the hand, turned to `mat` and moved straight from `a` to `b` (3-D), meets
+        something deeper than it does at either end."""
+        scene = self.scene
+        ends = np.maximum(
+            scene.hand_penetrations(a, mat, obstacles), scene.hand_penetrations(b, mat, obstacles)
+        )
+        ends = np.maximum(ends, 0.0)  # only what it is already in counts as allowed
+        n = int(np.linalg.norm(np.subtract(b, a)) / step) + 2
+        return any(
+            float(np.max(scene.hand_penetrations(p, mat, obstacles) - ends, initial=0.0))
+            > GRASP_TOLERANCE
+            for p in np.linspace(a, b, n)
+        )
 
     def _column_clear(self, body_box, shift, g: Grasp, obstacles: list) -> bool:
         """Whether nothing is over the held thing (its footprint moved by `shift`) or the hand:
