@@ -28,6 +28,22 @@ def _close_envs():
     _ENVS.clear()
 
 
+def _expert_at(env: LiberoEnv, init_state: int):
+    """The scripted expert for `env` reset to `init_state` (its rng seeded with the init state)."""
+    from tracepolicy.data.experts.expert import ScriptedExpert
+
+    env.reset(options={"init_state_id": init_state})
+    spec = env.spec_task
+    return ScriptedExpert(env.robosuite_env, init_state, spec.name, spec.language)
+
+
+def _coverage_seed(suite: str, task_id: int, init_state: int) -> int:
+    """The seed the coverage run gives its first attempt at this init state."""
+    from tracepolicy.data.generate import GenerateConfig, Job, _job_seed
+
+    return _job_seed(GenerateConfig(suite=suite), Job(task_id, init_state, 0))
+
+
 def test_plan_open_drawer_then_place_inside():
     env = _env(3)  # "open the top drawer and put the bowl inside": goal is only In(bowl, drawer)
     env.reset(options={"init_state_id": 0})
@@ -131,9 +147,7 @@ def test_far_bowl_is_taken_by_a_rim_side_within_reach():
         "libero_spatial", 6, cameras=("agentview",), resolution=32, render_profile="fast"
     )
     try:
-        env.reset(options={"init_state_id": 3})
-        spec = env.spec_task
-        ex = expert_module.ScriptedExpert(env.robosuite_env, 3, spec.name, spec.language)
+        ex = _expert_at(env, 3)
         scene, stage = ex.scene, ex.stages[0]
         bowl = scene.world_box(stage.object).center[:2]
         base = scene.robot_base_pos[:2]
@@ -154,13 +168,10 @@ def test_bowl_put_in_a_drawer_is_held_where_the_hand_clears_the_cabinet():
     # the drawer, the bowl is left hanging on the drawer's wall, and the drawer cannot close.
     from tracepolicy.data.experts import expert as expert_module
     from tracepolicy.data.experts.affordances import object_grasp
-    from tracepolicy.data.generate import GenerateConfig, Job, _job_seed
 
     env = LiberoEnv("libero_10", 3, cameras=("agentview",), resolution=32, render_profile="fast")
     try:
-        env.reset(options={"init_state_id": 0})
-        spec = env.spec_task
-        ex = expert_module.ScriptedExpert(env.robosuite_env, 0, spec.name, spec.language)
+        ex = _expert_at(env, 0)
         stage = ex.stages[0]
         assert [s.kind for s in ex.stages] == ["pick_place", "close"]
         place = ex._resting_place(stage)
@@ -171,7 +182,7 @@ def test_bowl_put_in_a_drawer_is_held_where_the_hand_clears_the_cabinet():
         assert ex._placing_penetration(g, place) <= expert_module.GRASP_TOLERANCE
         assert ex._descent_penetration(g, obstacles) <= expert_module.GRASP_TOLERANCE
         # The attempt the coverage run makes on init state 3 (0 of init states 0-4 before, 2 now).
-        seed = _job_seed(GenerateConfig(suite="libero_10"), Job(3, 3, 0))
+        seed = _coverage_seed("libero_10", 3, 3)
         ep = attempt(env, 3, seed=seed)
     finally:
         env.close()
@@ -184,17 +195,13 @@ def test_tall_bottle_is_taken_where_the_palm_clears_its_top():
     # libero_object task 4: the ketchup stands 14.6 cm tall, and the fingers reach ~3 cm past the
     # palm. Taken 5.5 cm up (the old rule), the palm came down on the cap and tipped the bottle
     # over: init state 0 failed all three grasps.
-    from tracepolicy.data.experts import expert as expert_module
     from tracepolicy.data.experts.affordances import PALM_CLEARANCE
-    from tracepolicy.data.generate import GenerateConfig, Job, _job_seed
 
     env = LiberoEnv(
         "libero_object", 4, cameras=("agentview",), resolution=32, render_profile="fast"
     )
     try:
-        env.reset(options={"init_state_id": 0})
-        spec = env.spec_task
-        ex = expert_module.ScriptedExpert(env.robosuite_env, 0, spec.name, spec.language)
+        ex = _expert_at(env, 0)
         scene, stage = ex.scene, ex.stages[0]
         box = scene.world_box(stage.object)
         assert box.hi[2] - box.lo[2] > 0.13  # the case this is about
@@ -203,7 +210,7 @@ def test_tall_bottle_is_taken_where_the_palm_clears_its_top():
             g, _ = ex.choose_grasp(stage)
             assert g.kind == "body"
             assert g.pos[2] >= box.hi[2] - scene.palm_depth() - PALM_CLEARANCE - 1e-9
-        seed = _job_seed(GenerateConfig(suite="libero_object"), Job(4, 0, 0))
+        seed = _coverage_seed("libero_object", 4, 0)
         ep = attempt(env, 0, seed=seed)
     finally:
         env.close()
@@ -216,20 +223,16 @@ def test_mugs_are_taken_by_the_rim():
     # libero_10 task 4: two mugs onto two plates. A mug is ~9.5 cm across, wider than the open hand,
     # so a grasp across its body closed on the wall's edge and let go (0 of init states 0-4). Hollow,
     # it is taken like a bowl: the fingers straddle its wall.
-    from tracepolicy.data.experts import expert as expert_module
-    from tracepolicy.data.generate import GenerateConfig, Job, _job_seed
 
     env = LiberoEnv("libero_10", 4, cameras=("agentview",), resolution=32, render_profile="fast")
     try:
-        env.reset(options={"init_state_id": 0})
-        spec = env.spec_task
-        ex = expert_module.ScriptedExpert(env.robosuite_env, 0, spec.name, spec.language)
+        ex = _expert_at(env, 0)
         assert [s.kind for s in ex.stages] == ["pick_place", "pick_place"]
         for stage in ex.stages:
             assert "mug" in stage.object
             g, _ = ex.choose_grasp(stage)
             assert g.kind == "rim"
-        seed = _job_seed(GenerateConfig(suite="libero_10"), Job(4, 0, 0))
+        seed = _coverage_seed("libero_10", 4, 0)
         ep = attempt(env, 0, seed=seed)
     finally:
         env.close()
@@ -241,11 +244,10 @@ def test_hand_leaving_a_basket_crosses_above_its_rim():
     # libero_10 task 7: the soup, then the cream cheese, into the basket. Let go of the soup, the
     # hand went for the cheese at the grasp's approach height, below the basket's rim, and dragged
     # the basket 20 cm along; the cheese was then set down where the basket had been.
-    from tracepolicy.data.generate import GenerateConfig, Job, _job_seed
 
     env = LiberoEnv("libero_10", 7, cameras=("agentview",), resolution=32, render_profile="fast")
     try:
-        seed = _job_seed(GenerateConfig(suite="libero_10"), Job(7, 0, 0))
+        seed = _coverage_seed("libero_10", 7, 0)
         ep = attempt(env, 0, seed=seed)
     finally:
         env.close()
