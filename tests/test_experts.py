@@ -256,6 +256,80 @@ def test_hand_leaving_a_basket_crosses_above_its_rim():
     assert any(line.startswith("crossing at") for line in ep.log), ep.log  # the case this is about
 
 
+@pytest.mark.slow
+def test_expert_plans_once_things_thrown_up_at_reset_have_landed():
+    # libero_10 task 1, init state 0: the milk starts 2.7 cm into the table, and after the settle
+    # steps it, the ketchup and the orange juice are in the air. Planned at once, the first grasp
+    # of the cream cheese ignored the milk (still in the air); the hand then knocked it over onto
+    # the box.
+    from tracepolicy.data.experts.expert import REST_SPEED
+    from tracepolicy.data.experts.scene import Scene
+
+    env = LiberoEnv("libero_10", 1, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        env.reset(options={"init_state_id": 0})
+        assert Scene(env.robosuite_env).max_free_body_speed() > 1.0  # the case this is about
+        ex = _expert_at(env, 0)
+        stream, waited = ex.actions(), 0
+        while ex.scene.max_free_body_speed() >= REST_SPEED:
+            action = next(stream)
+            assert np.abs(action[:3]).max() < 0.05  # it holds still meanwhile
+            env.step_physics(action)
+            waited += 1
+        assert waited > 3
+        seed = _coverage_seed("libero_10", 1, 0)
+        ep = attempt(env, 0, seed=seed)
+    finally:
+        env.close()
+    assert ep.success, ep.log
+
+
+@pytest.mark.slow
+def test_two_things_put_into_one_region_go_side_by_side():
+    # libero_10 task 8: both moka pots onto the stove's cook region (15 cm square; a pot is 8 x 15
+    # cm). Both used to be aimed at its centre: the second came down on the first and shoved it
+    # off the stove (init states 1 and 2 failed).
+    from tracepolicy.data.experts.expert import PLACE_GAP
+
+    env = LiberoEnv("libero_10", 8, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        ex = _expert_at(env, 2)
+        first, second = [s for s in ex.stages if s.kind == "pick_place"]
+        assert first.target == second.target  # the case this is about
+        feet = []
+        for stage in (first, second):
+            box, origin = ex.scene.world_box(stage.object), ex.scene.body_pos(stage.object)[:2]
+            xy = ex._place(stage).xy
+            feet.append((xy + box.lo[:2] - origin, xy + box.hi[:2] - origin))
+        (lo1, hi1), (lo2, hi2) = feet
+        gap = np.maximum(lo2 - hi1, lo1 - hi2).max()  # > 0: apart along some axis
+        assert gap >= PLACE_GAP - 1e-6
+        seed = _coverage_seed("libero_10", 8, 2)
+        ep = attempt(env, 2, seed=seed)
+    finally:
+        env.close()
+    assert ep.success, ep.log
+
+
+def test_a_stage_whose_goal_already_holds_is_skipped():
+    # libero_10 task 8 starts with the stove already on; turning it anyway swept the hand through
+    # the pots just set down on it.
+    env = LiberoEnv("libero_10", 8, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        ex = _expert_at(env, 0)
+        (turn,) = [s for s in ex.stages if s.kind == "turn_on"]
+        assert ex._predicate_holds(turn)
+        ex.stages = [turn]
+        stream = ex.actions()
+        for _ in range(5):
+            action = next(stream)
+            assert np.abs(action[:3]).max() < 0.05  # holds still: nothing left to do
+            env.step_physics(action)
+    finally:
+        env.close()
+    assert any("already holds" in line for line in ex.ctx.log), ex.ctx.log
+
+
 def test_pitched_orientation_leans_the_fingers_forward():
     from scipy.spatial.transform import Rotation
 

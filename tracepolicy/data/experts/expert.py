@@ -40,6 +40,9 @@ FINGER_TURNS = (0.0, -0.3, 0.3, -0.6, 0.6, -0.8, 0.8)  # fingers turned off the 
 TILTS = (0.0, -0.3, 0.3)  # the hand leaning about the finger axis
 CLOSE_PITCH = np.radians(35)  # a drawer is pushed shut with the fingers leaning this far forward
 SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from under something
+PLACE_GAP = 0.01  # an object set down in a region keeps this far from what already stands there
+REST_SPEED = 0.02  # m/s: the scene is at rest when no object moves faster
+REST_WAIT_STEPS = 40  # at most this long (2 s) for it to come to rest before the first stage
 
 
 class Place(NamedTuple):
@@ -74,11 +77,26 @@ class ScriptedExpert:
         self.ctx = SkillContext(self.scene, self.rng, speed=float(self.rng.uniform(0.7, 1.0)))
         self.current_stage = 0
         self.failed_stage: int | None = None
+        # Footprints as the objects stood when first needed (see `_slot_offset`).
+        self._footprint_boxes: dict = {}
+        self._footprint_origin: dict = {}
 
     # -- the action stream -----------------------------------------------------------------------
     def actions(self) -> Iterator[np.ndarray]:
+        # Some init states leave things in flight after the protocol's settle steps (libero_10
+        # task 1: the milk starts 2.7 cm into the table and is thrown ~40 cm up, and so are the
+        # ketchup and the orange juice). Plan on where they land, not where they are in the air.
+        for _ in range(REST_WAIT_STEPS):
+            if self.scene.max_free_body_speed() < REST_SPEED:
+                break
+            yield self.ctx.action(self.scene.eef_pos)
         for i, stage in enumerate(self.stages):
             self.current_stage = i
+            if self._predicate_holds(stage):
+                # Nothing to do (libero_10 task 8 starts with the stove on): acting anyway
+                # swept the hand through the pots just set down on it.
+                self.ctx.log.append(f"stage {i} ({stage.kind} {stage.object}) already holds")
+                continue
             run = {
                 "pick_place": self._pick_place,
                 "push": self._push,
@@ -358,12 +376,89 @@ class ScriptedExpert:
             pos = scene.site_pos(target)
             half = np.abs(scene.site_mat(target) @ scene.site_size(target))
             floor = pos[2] - half[2] if pred == "in" else pos[2]
-            return Place(pos[:2], floor, floor, pos[2] + half[2], scene.site_body(target), half)
+            holder = scene.site_body(target)
+            xy = pos[:2]
+            if pred == "on":
+                # Onto a surface things may overhang the region; into a container (a basket) the
+                # walls hold the second thing against the first, and a spot off the centre puts
+                # it against a wall (libero_10 task 0: the carry stalled there).
+                slot = pos[:2] + self._slot_offset(stage, half[:2])
+                xy = self._clear_spot(stage, slot, pos[:2], half[:2], floor, holder)
+            return Place(xy, floor, floor, pos[2] + half[2], holder, half)
         body = scene.object_body(target)
         box = scene.world_box(body)
         # LIBERO's On compares body origins (within 3 cm), which need not be the geometry's centre.
         xy = scene.body_pos(body)[:2] if pred == "on" else box.center[:2]
         return Place(xy, box.lo[2], box.hi[2], box.hi[2], body, None)
+
+    def _slot_offset(self, stage: Stage, half) -> np.ndarray:
+        """Where, from a region's centre, this stage's object goes when several stages put
+        things onto the same region (both moka pots onto one burner): side by side in a row,
+        in stage order, along the region's axis where the row fits best, `PLACE_GAP` apart.
+        Footprints are taken as the objects stand now (a carried thing keeps its yaw)."""
+        sharing = [s for s in self.stages if s.kind == "pick_place" and s.target == stage.target]
+        if len(sharing) < 2:
+            return np.zeros(2)
+        boxes = [
+            self._footprint_boxes.setdefault(s.object, self.scene.world_box(s.object))
+            for s in sharing
+        ]
+        ext = np.array([b.hi[:2] - b.lo[:2] for b in boxes])  # (n, 2)
+        row = ext.sum(axis=0) + PLACE_GAP * (len(sharing) - 1)
+        axis = int(np.argmin(row / np.maximum(2 * np.asarray(half), 1e-6)))
+        i = sharing.index(stage)
+        along = -row[axis] / 2 + ext[:i, axis].sum() + PLACE_GAP * i + ext[i, axis] / 2
+        # The row places footprint centres; the object's origin is offset from its own.
+        b = boxes[i]
+        origin_off = self._footprint_origin.setdefault(
+            stage.object, self.scene.body_pos(stage.object)[:2] - b.center[:2]
+        )
+        out = np.zeros(2)
+        out[axis] = along
+        return out + origin_off
+
+    def _clear_spot(
+        self, stage: Stage, spot, centre, half, floor: float, holder: str
+    ) -> np.ndarray:
+        """Where on a region (`centre`, `half` extents) the object's origin goes: `spot`, or
+        when another movable thing already stands there, the nearest point of the region at
+        which the object's footprint keeps `PLACE_GAP` from it (the second moka pot used to come
+        down on the first and shove it off the stove). The least crowded point if none is clear."""
+        scene = self.scene
+        box, origin = scene.world_box(stage.object), scene.body_pos(stage.object)[:2]
+        others = [
+            o
+            for o in scene.obstacle_boxes(
+                [scene.object_body(n) for n in self.env.objects_dict],
+                exclude=[stage.object],
+                leave_out=[holder],
+            )
+            if o.hi[2] > floor + 0.005 and o.lo[2] < floor + (box.hi[2] - box.lo[2])
+        ]
+        spot = np.asarray(spot, dtype=float)
+        if not others:
+            return spot
+        o_lo = np.array([o.lo[:2] for o in others])
+        o_hi = np.array([o.hi[:2] for o in others])
+
+        def crowding(p) -> float:  # how deep the footprint at `p` (grown by the gap) overlaps
+            lo, hi = p + box.lo[:2] - origin - PLACE_GAP, p + box.hi[:2] - origin + PLACE_GAP
+            depth = np.minimum(hi, o_hi) - np.maximum(lo, o_lo)
+            return float(np.max(depth.min(axis=1)))
+
+        if crowding(spot) <= 0:
+            return spot
+        offsets = [np.arange(-r, r + 1e-9, 0.01) for r in np.maximum(half - 0.01, 0.0)]
+        grid = centre + np.stack(np.meshgrid(*offsets), axis=-1).reshape(-1, 2)
+        grid = grid[np.argsort(np.linalg.norm(grid - spot, axis=1), kind="stable")]
+        scores = [crowding(p) for p in grid]
+        clear = [p for p, c in zip(grid, scores, strict=True) if c <= 0]
+        best = clear[0] if clear else grid[int(np.argmin(scores))]
+        self.ctx.log.append(
+            f"region crowded: setting {stage.object} down "
+            f"{np.round(best - spot, 3).tolist()} from its spot"
+        )
+        return best
 
     def _resting_place(self, stage: Stage) -> tuple[np.ndarray, float, list] | None:
         """For a placement: where the object's origin will be set down (before the jitter of

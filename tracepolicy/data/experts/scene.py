@@ -249,6 +249,14 @@ class Scene:
             worst = np.maximum(worst, overlap)
         return worst
 
+    def max_free_body_speed(self) -> float:
+        """The fastest linear speed (m/s) of any free-floating body (the movable objects)."""
+        speed = 0.0
+        for j in np.flatnonzero(self.model.jnt_type == mujoco.mjtJoint.mjJNT_FREE):
+            adr = self.model.jnt_dofadr[j]
+            speed = max(speed, float(np.linalg.norm(self.data.qvel[adr : adr + 3])))
+        return speed
+
     # -- contacts --------------------------------------------------------------------------------
     def _contact_bodies(self):
         for c in self.data.contact[: self.data.ncon]:
