@@ -1,5 +1,7 @@
 """Scripted experts on the real LIBERO simulator: planning from BDDL goals, and rollouts that succeed."""
 
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 from tracepolicy.envs.libero import LiberoEnv
@@ -26,6 +28,16 @@ def _close_envs():
     for env in _ENVS.values():
         env.close()
     _ENVS.clear()
+
+
+@contextmanager
+def _opened(suite: str, task_id: int):
+    """A physics env for one test of another suite, closed afterwards."""
+    env = LiberoEnv(suite, task_id, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        yield env
+    finally:
+        env.close()
 
 
 def _expert_at(env: LiberoEnv, init_state: int):
@@ -125,13 +137,8 @@ def test_expert_succeeds_on_libero_spatial(task_id):
     # Task 7 (the bowl on the stove, set down on the plate) needs the placement to hold the bowl
     # over the plate's origin while lowering: the carry's momentum used to move it ~3 cm off,
     # outside LIBERO's 3 cm On tolerance.
-    env = LiberoEnv(
-        "libero_spatial", task_id, cameras=("agentview",), resolution=32, render_profile="fast"
-    )
-    try:
+    with _opened("libero_spatial", task_id) as env:
         ep = attempt(env, 0, seed=0)
-    finally:
-        env.close()
     assert ep.success, ep.log
     assert [s["kind"] for s in ep.stages] == ["pick_place"]
 
@@ -143,10 +150,7 @@ def test_far_bowl_is_taken_by_a_rim_side_within_reach():
     # its joint limit, and the carry crawls out of the 220 steps (init state 3 timed out).
     from tracepolicy.data.experts import expert as expert_module
 
-    env = LiberoEnv(
-        "libero_spatial", 6, cameras=("agentview",), resolution=32, render_profile="fast"
-    )
-    try:
+    with _opened("libero_spatial", 6) as env:
         ex = _expert_at(env, 3)
         scene, stage = ex.scene, ex.stages[0]
         bowl = scene.world_box(stage.object).center[:2]
@@ -156,8 +160,6 @@ def test_far_bowl_is_taken_by_a_rim_side_within_reach():
         assert np.linalg.norm(g.pos[:2] - base) <= expert_module.PICK_REACH + 1e-6
         assert ex._descent_penetration(g, obstacles) <= expert_module.GRASP_TOLERANCE
         ep = attempt(env, 3, seed=3)
-    finally:
-        env.close()
     assert ep.success, ep.log
 
 
@@ -169,8 +171,7 @@ def test_bowl_put_in_a_drawer_is_held_where_the_hand_clears_the_cabinet():
     from tracepolicy.data.experts import expert as expert_module
     from tracepolicy.data.experts.affordances import object_grasp
 
-    env = LiberoEnv("libero_10", 3, cameras=("agentview",), resolution=32, render_profile="fast")
-    try:
+    with _opened("libero_10", 3) as env:
         ex = _expert_at(env, 0)
         stage = ex.stages[0]
         assert [s.kind for s in ex.stages] == ["pick_place", "close"]
@@ -184,8 +185,6 @@ def test_bowl_put_in_a_drawer_is_held_where_the_hand_clears_the_cabinet():
         # The attempt the coverage run makes on init state 3 (0 of init states 0-4 before, 2 now).
         seed = _coverage_seed("libero_10", 3, 3)
         ep = attempt(env, 3, seed=seed)
-    finally:
-        env.close()
     assert ep.success, ep.log
     assert [s["kind"] for s in ep.stages] == ["pick_place", "close"]
 
@@ -197,10 +196,7 @@ def test_tall_bottle_is_taken_where_the_palm_clears_its_top():
     # over: init state 0 failed all three grasps.
     from tracepolicy.data.experts.affordances import PALM_CLEARANCE
 
-    env = LiberoEnv(
-        "libero_object", 4, cameras=("agentview",), resolution=32, render_profile="fast"
-    )
-    try:
+    with _opened("libero_object", 4) as env:
         ex = _expert_at(env, 0)
         scene, stage = ex.scene, ex.stages[0]
         box = scene.world_box(stage.object)
@@ -212,8 +208,6 @@ def test_tall_bottle_is_taken_where_the_palm_clears_its_top():
             assert g.pos[2] >= box.hi[2] - scene.palm_depth() - PALM_CLEARANCE - 1e-9
         seed = _coverage_seed("libero_object", 4, 0)
         ep = attempt(env, 0, seed=seed)
-    finally:
-        env.close()
     assert ep.success, ep.log
     assert not any("failed" in line for line in ep.log), ep.log  # the first grasp holds
 
@@ -224,8 +218,7 @@ def test_mugs_are_taken_by_the_rim():
     # so a grasp across its body closed on the wall's edge and let go (0 of init states 0-4). Hollow,
     # it is taken like a bowl: the fingers straddle its wall.
 
-    env = LiberoEnv("libero_10", 4, cameras=("agentview",), resolution=32, render_profile="fast")
-    try:
+    with _opened("libero_10", 4) as env:
         ex = _expert_at(env, 0)
         assert [s.kind for s in ex.stages] == ["pick_place", "pick_place"]
         for stage in ex.stages:
@@ -234,8 +227,6 @@ def test_mugs_are_taken_by_the_rim():
             assert g.kind == "rim"
         seed = _coverage_seed("libero_10", 4, 0)
         ep = attempt(env, 0, seed=seed)
-    finally:
-        env.close()
     assert ep.success, ep.log
 
 
@@ -245,12 +236,9 @@ def test_hand_leaving_a_basket_crosses_above_its_rim():
     # hand went for the cheese at the grasp's approach height, below the basket's rim, and dragged
     # the basket 20 cm along; the cheese was then set down where the basket had been.
 
-    env = LiberoEnv("libero_10", 7, cameras=("agentview",), resolution=32, render_profile="fast")
-    try:
+    with _opened("libero_10", 7) as env:
         seed = _coverage_seed("libero_10", 7, 0)
         ep = attempt(env, 0, seed=seed)
-    finally:
-        env.close()
     assert ep.success, ep.log
     assert [s["kind"] for s in ep.stages] == ["pick_place", "pick_place"]
     assert any(line.startswith("crossing at") for line in ep.log), ep.log  # the case this is about
@@ -265,8 +253,7 @@ def test_expert_plans_once_things_thrown_up_at_reset_have_landed():
     from tracepolicy.data.experts.expert import REST_SPEED
     from tracepolicy.data.experts.scene import Scene
 
-    env = LiberoEnv("libero_10", 1, cameras=("agentview",), resolution=32, render_profile="fast")
-    try:
+    with _opened("libero_10", 1) as env:
         env.reset(options={"init_state_id": 0})
         assert Scene(env.robosuite_env).max_free_body_speed() > 1.0  # the case this is about
         ex = _expert_at(env, 0)
@@ -279,8 +266,6 @@ def test_expert_plans_once_things_thrown_up_at_reset_have_landed():
         assert waited > 3
         seed = _coverage_seed("libero_10", 1, 0)
         ep = attempt(env, 0, seed=seed)
-    finally:
-        env.close()
     assert ep.success, ep.log
 
 
@@ -291,8 +276,7 @@ def test_two_things_put_into_one_region_go_side_by_side():
     # off the stove (init states 1 and 2 failed).
     from tracepolicy.data.experts.expert import PLACE_GAP
 
-    env = LiberoEnv("libero_10", 8, cameras=("agentview",), resolution=32, render_profile="fast")
-    try:
+    with _opened("libero_10", 8) as env:
         ex = _expert_at(env, 2)
         first, second = [s for s in ex.stages if s.kind == "pick_place"]
         assert first.target == second.target  # the case this is about
@@ -306,16 +290,13 @@ def test_two_things_put_into_one_region_go_side_by_side():
         assert gap >= PLACE_GAP - 1e-6
         seed = _coverage_seed("libero_10", 8, 2)
         ep = attempt(env, 2, seed=seed)
-    finally:
-        env.close()
     assert ep.success, ep.log
 
 
 def test_a_stage_whose_goal_already_holds_is_skipped():
     # libero_10 task 8 starts with the stove already on; turning it anyway swept the hand through
     # the pots just set down on it.
-    env = LiberoEnv("libero_10", 8, cameras=("agentview",), resolution=32, render_profile="fast")
-    try:
+    with _opened("libero_10", 8) as env:
         ex = _expert_at(env, 0)
         (turn,) = [s for s in ex.stages if s.kind == "turn_on"]
         assert ex._predicate_holds(turn)
@@ -325,8 +306,6 @@ def test_a_stage_whose_goal_already_holds_is_skipped():
             action = next(stream)
             assert np.abs(action[:3]).max() < 0.05  # holds still: nothing left to do
             env.step_physics(action)
-    finally:
-        env.close()
     assert any("already holds" in line for line in ex.ctx.log), ex.ctx.log
 
 

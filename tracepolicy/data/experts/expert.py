@@ -77,9 +77,8 @@ class ScriptedExpert:
         self.ctx = SkillContext(self.scene, self.rng, speed=float(self.rng.uniform(0.7, 1.0)))
         self.current_stage = 0
         self.failed_stage: int | None = None
-        # Footprints as the objects stood when first needed (see `_slot_offset`).
-        self._footprint_boxes: dict = {}
-        self._footprint_origin: dict = {}
+        # Footprints (xy lo, hi from the origin) as the objects stood when first needed.
+        self._footprints: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     # -- the action stream -----------------------------------------------------------------------
     def actions(self) -> Iterator[np.ndarray]:
@@ -399,23 +398,23 @@ class ScriptedExpert:
         sharing = [s for s in self.stages if s.kind == "pick_place" and s.target == stage.target]
         if len(sharing) < 2:
             return np.zeros(2)
-        boxes = [
-            self._footprint_boxes.setdefault(s.object, self.scene.world_box(s.object))
-            for s in sharing
-        ]
-        ext = np.array([b.hi[:2] - b.lo[:2] for b in boxes])  # (n, 2)
+        feet = [self._footprint(s.object) for s in sharing]
+        ext = np.array([hi - lo for lo, hi in feet])  # (n, 2)
         row = ext.sum(axis=0) + PLACE_GAP * (len(sharing) - 1)
         axis = int(np.argmin(row / np.maximum(2 * np.asarray(half), 1e-6)))
         i = sharing.index(stage)
-        along = -row[axis] / 2 + ext[:i, axis].sum() + PLACE_GAP * i + ext[i, axis] / 2
-        # The row places footprint centres; the object's origin is offset from its own.
-        b = boxes[i]
-        origin_off = self._footprint_origin.setdefault(
-            stage.object, self.scene.body_pos(stage.object)[:2] - b.center[:2]
-        )
         out = np.zeros(2)
-        out[axis] = along
-        return out + origin_off
+        out[axis] = -row[axis] / 2 + ext[:i, axis].sum() + PLACE_GAP * i + ext[i, axis] / 2
+        # The row places footprint centres; the object's origin is offset from its own.
+        lo, hi = feet[i]
+        return out - (lo + hi) / 2
+
+    def _footprint(self, body: str) -> tuple[np.ndarray, np.ndarray]:
+        """The xy extents of `body` relative to its origin, as it stood when first asked."""
+        if body not in self._footprints:
+            box, origin = self.scene.world_box(body), self.scene.body_pos(body)[:2]
+            self._footprints[body] = (box.lo[:2] - origin, box.hi[:2] - origin)
+        return self._footprints[body]
 
     def _clear_spot(
         self, stage: Stage, spot, centre, half, floor: float, holder: str
