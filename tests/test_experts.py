@@ -309,6 +309,37 @@ def test_a_stage_whose_goal_already_holds_is_skipped():
     assert any("already holds" in line for line in ex.ctx.log), ex.ctx.log
 
 
+def test_hinged_door_is_pushed_round_until_shut():
+    # libero_90 task 33, "close the microwave": the door turns on a vertical hinge (not a slide
+    # joint like a drawer's) and starts ~86 degrees open, its face towards the robot.
+    from tracepolicy.data.experts.affordances import door_push
+
+    with _opened("libero_90", 33) as env:
+        ex = _expert_at(env, 0)
+        (close,) = ex.stages
+        scene = ex.scene
+        hinge = scene.joint_anchor_world(close.joint)
+        q0 = scene.joint_qpos(close.joint)
+        assert close.kind == "close" and q0 < -1.3  # open, by LIBERO's own ranges
+        p = door_push(scene, close.object, hinge, 1.0, 0.15)
+        # Shut, the door spans the opening along +x from its hinge; open, it is turned by q0 (it
+        # shuts turning counter-clockwise), so its face is pushed from the robot's side, towards
+        # +x. Only the panel counts as the face, not the handle sticking out of it.
+        c, s_ = np.cos(q0), np.sin(q0)
+        assert np.allclose(p.radial, [c, s_], atol=0.01) and np.allclose(
+            p.along, [-s_, c], atol=0.01
+        )
+        out = np.array([*-p.along, 0.0])
+        face = (p.point - hinge) @ out
+        corners = scene.geom_corners(scene.collision_geoms(close.object, subtree=False))
+        handle = ((corners - hinge) @ out).max()  # the handle sticks out furthest
+        assert 0.01 < face < handle - 0.01, (face, handle)
+        assert np.isclose((p.point - hinge)[:2] @ p.radial, 0.15, atol=1e-6)
+        ep = attempt(env, 0, seed=_coverage_seed("libero_90", 33, 0))
+        assert ep.success, ep.log
+        assert scene.joint_qpos(close.joint) > -0.005
+
+
 def test_pitched_orientation_leans_the_fingers_forward():
     from scipy.spatial.transform import Rotation
 

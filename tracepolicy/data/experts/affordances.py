@@ -3,7 +3,8 @@
 Hollow things (bowls, plates, ramekins, pans, mugs) are taken by the rim with the fingers straddling the
 wall: a top-down grasp at their centre closes on nothing, and a mug (~9.5 cm) is wider than the open hand.
 Solid things (bottles, boxes, cans) are taken by the body across their narrower side, no deeper below their
-top than the fingers reach. Drawers are taken by the handle (see `handle_grasp`).
+top than the fingers reach. Drawers are taken by the handle (see `handle_grasp`); hinged doors are pushed
+on their face (see `door_push`).
 """
 
 from __future__ import annotations
@@ -83,3 +84,54 @@ def handle_grasp(scene: Scene, drawer_body: str, pull_dir: np.ndarray) -> Grasp:
     pts = scene.geom_corners(front)
     centre = (pts.min(0) + pts.max(0)) / 2
     return Grasp(centre, _unit(pull_dir), "handle")
+
+
+@dataclass(frozen=True)
+class DoorPush:
+    """Where a hinged door (vertical axis) is pushed to swing it: a point on the face that the
+    pusher stands in front of, as the door stands now, and the horizontal directions round it."""
+
+    point: np.ndarray  # (3,) on the face, at `radius` from the hinge line, at the door's top
+    radial: np.ndarray  # (2,) unit: from the hinge towards the door's free edge
+    along: np.ndarray  # (2,) unit: the way the point moves (the face looks out along -along)
+    radius: float  # from the hinge line
+    free_radius: float  # the door's outermost point from the hinge line
+    top: float  # the door's top
+
+
+def door_push(scene: Scene, door_body: str, hinge: np.ndarray, sense: float, radius: float):
+    """The push point of `door_body` turning `sense` (+1: counter-clockwise seen from above) about
+    the vertical line through `hinge`, at `radius` from it (a fraction of the door's width is
+    typical: past it a handle may stick out). The face is that of the geoms spanning `radius`, so
+    a handle elsewhere on the door does not count."""
+    geoms = scene.collision_geoms(door_body, subtree=False)
+    boxes = [scene.geom_corners([g]) for g in geoms]
+    pts = np.concatenate(boxes)
+    rel = pts[:, :2] - hinge[:2]
+    free_radius = float(np.linalg.norm(rel, axis=1).max())
+    # The door's direction from the hinge: the long horizontal axis of its widest geom (the
+    # panel), pointing away from the hinge. The middle of all its geometry would lean towards a
+    # handle that sticks out of the face (7 degrees on the microwave).
+    widest, axis, best = 0, np.zeros(2), -1.0
+    for g in geoms:
+        half = scene.model.geom_aabb[g][3:]
+        mat = scene.data.geom_xmat[g].reshape(3, 3)
+        for k in range(3):
+            horizontal = np.linalg.norm(mat[:2, k])
+            if horizontal > 0.9 and half[k] > best:
+                widest, axis, best = g, mat[:2, k] / horizontal, half[k]
+    if (scene.data.geom_xpos[widest][:2] - hinge[:2]) @ axis < 0:
+        axis = -axis
+    u = axis
+    along = sense * np.array([-u[1], u[0]])  # z x u, turned with the sense of rotation
+    out = -along
+    face = -np.inf
+    for corners in boxes:
+        r = (corners[:, :2] - hinge[:2]) @ u
+        if r.min() <= radius <= r.max():
+            face = max(face, float(((corners[:, :2] - hinge[:2]) @ out).max()))
+    if not np.isfinite(face):  # no geom spans the radius: the outermost face of all
+        face = float((rel @ out).max())
+    top = float(pts[:, 2].max())
+    point = np.array([*(hinge[:2] + radius * u + face * out), top])
+    return DoorPush(point, u, along, radius, free_radius, top)

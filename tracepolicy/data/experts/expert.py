@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import push, skills
-from .affordances import Grasp, _unit, handle_grasp, is_rim_object, object_grasp
+from .affordances import Grasp, _unit, door_push, handle_grasp, is_rim_object, object_grasp
 from .plan import Stage, _articulated_object, articulation_is, plan_task
 from .scene import Scene
 from .skills import CLOSE, FINGERTIP_BELOW_GRIP, OPEN, SkillContext
@@ -43,6 +43,10 @@ SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from unde
 PLACE_GAP = 0.01  # an object set down in a region keeps this far from what already stands there
 REST_SPEED = 0.02  # m/s: the scene is at rest when no object moves faster
 REST_WAIT_STEPS = 40  # at most this long (2 s) for it to come to rest before the first stage
+# A hinged door is pushed with the closed fingertips this far below its top, so that only the
+# fingers touch it and the palm passes over it.
+DOOR_PUSH_DEPTH = 0.035
+DOOR_PUSH_RADII = (0.62, 0.75)  # the push point, as a fraction of the door's width from the hinge
 
 
 class Place(NamedTuple):
@@ -660,10 +664,16 @@ class ScriptedExpert:
         return best
 
     def _open_close(self, stage: Stage):
-        """Drawers: take the handle from the front with a sideways gripper and pull; push to close."""
+        """Drawers: take the handle from the front with a sideways gripper and pull; push to close.
+        Hinged doors: push shut (`_swing_shut`)."""
         scene, ctx = self.scene, self.ctx
-        if self.env.sim.model.jnt_type[self.env.sim.model.joint_name2id(stage.joint)] != 2:
-            ctx.log.append(f"{stage.joint} is not a slide joint: only drawers are supported")
+        joint_type = self.env.sim.model.jnt_type[self.env.sim.model.joint_name2id(stage.joint)]
+        if joint_type == 3 and stage.kind == "close":
+            return (yield from self._swing_shut(stage))
+        if joint_type != 2:
+            ctx.log.append(
+                f"{stage.joint}: only drawers (slide joints) open; hinged doors only close"
+            )
             return False
         pull, goal_q = self._open_direction(stage)
         state = "open" if stage.kind == "open" else "close"
@@ -722,6 +732,59 @@ class ScriptedExpert:
             if articulation_is(self.env, scene, stage.target, state):
                 return True
             ctx.log.append(f"{stage.kind} {stage.joint}: q={scene.joint_qpos(stage.joint):.3f}")
+        return False
+
+    def _swing_shut(self, stage: Stage):
+        """A door on a vertical hinge (the microwave's): the closed fingers, pointing down, stand
+        in front of its face part-way out from the hinge and push it round until it is shut,
+        following the face as it turns."""
+        scene, ctx = self.scene, self.ctx
+        axis = scene.joint_axis_world(stage.joint)
+        if abs(axis[2]) < 0.9:
+            ctx.log.append(f"{stage.joint}: only doors hinged about a vertical axis are supported")
+            return False
+        _, goal_q = self._open_direction(stage)
+        hinge = scene.joint_anchor_world(stage.joint)
+        for _attempt in range(2):
+            sense = float(np.sign(goal_q - scene.joint_qpos(stage.joint)) * np.sign(axis[2]))
+            width = door_push(scene, stage.object, hinge, sense, 0.0).free_radius
+            radius = width * self.rng.uniform(*DOOR_PUSH_RADII)
+            p = door_push(scene, stage.object, hinge, sense, radius)
+            z = p.top - DOOR_PUSH_DEPTH + FINGERTIP_BELOW_GRIP
+            ctx.gripper = CLOSE
+            ctx.orientation = None
+            ctx.yaw = skills.yaw_for_fingers(
+                p.radial
+            )  # fingers along the face: it meets their side
+            stand = np.array([*(p.point[:2] - p.along * (PUSHER_HALF_WIDTH + 0.05)), z])
+            mat = skills.top_down_orientation(p.radial)
+            # The door itself is an obstacle on the way: the hand must come down in front of it.
+            obstacles = scene.obstacle_boxes(self._scene_bodies())
+            transit = self._transit_height(stand, mat, obstacles)
+            ctx.log.append(f"door push at radius {radius:.3f}, transit at z={transit:.3f}")
+            if scene.eef_pos[2] < transit - 0.02:
+                yield from skills.move_to(
+                    ctx, [*scene.eef_pos[:2], transit], tol=0.02, max_steps=40
+                )
+            yield from skills.move_to(ctx, [*stand[:2], transit], tol=0.02, max_steps=60)
+            yield from skills.move_to(ctx, stand, tol=0.01, max_steps=40)
+            speed = self.rng.uniform(0.4, 0.6)
+            for _ in range(160):
+                if articulation_is(self.env, scene, stage.target, "close"):
+                    break
+                p = door_push(scene, stage.object, hinge, sense, radius)
+                # Keep the yaw continuous: the fingers' axis is the same turned by half a turn.
+                yaw = skills.yaw_for_fingers(p.radial)
+                ctx.yaw = yaw + np.pi * np.round((ctx.yaw - yaw) / np.pi)
+                # A carrot 5 cm into the door along its way round: a steady push on the face.
+                carrot = np.array([*(p.point[:2] + p.along * (0.05 - PUSHER_HALF_WIDTH)), z])
+                yield ctx.action(carrot, speed=speed)
+            yield from skills.move_to(
+                ctx, scene.eef_pos + [*(-p.along * 0.06), 0.05], tol=0.02, max_steps=30
+            )
+            if articulation_is(self.env, scene, stage.target, "close"):
+                return True
+            ctx.log.append(f"close {stage.joint}: q={scene.joint_qpos(stage.joint):.3f}")
         return False
 
     # -- knobs -----------------------------------------------------------------------------------
