@@ -340,6 +340,37 @@ def test_hinged_door_is_pushed_round_until_shut():
         assert scene.joint_qpos(close.joint) > -0.005
 
 
+def test_mug_goes_into_the_microwave_by_its_handle_and_the_door_is_shut():
+    # libero_10 task 9. The heating region lies under the microwave's roof: set down from above,
+    # the mug landed on the roof. The cavity is 14.4 cm high and the mug 10.3 cm tall, so a hand
+    # over its rim cannot follow it in; held by the handle, the hand stays in front of the opening.
+    from tracepolicy.data.experts.cavity import find_cavity
+
+    with _opened("libero_10", 9) as env:
+        ex = _expert_at(env, 0)
+        put, close = ex.stages
+        assert (put.kind, close.kind) == ("pick_place", "close")
+        cav = ex._cavity(put)
+        assert cav is not None and np.allclose(cav.out, [0, -1])  # open towards the robot's side
+        assert cav.floor < ex.scene.site_pos(put.target)[2] < cav.ceiling
+        g, _ = ex.choose_grasp(put)
+        assert g.kind == "handle"
+        holder = ex.scene.site_body(put.target)
+        # Above the roof there is no cavity (a region must be roofed, floored and open on one side).
+        assert find_cavity(ex.scene, ex.scene.site_pos(put.target) + [0, 0, 0.2], holder) is None
+        ep = attempt(env, 0, seed=_coverage_seed("libero_10", 9, 0))
+        assert ep.success, ep.log
+        assert any("into microwave_1_heating_region" in line for line in ep.log), ep.log
+        # The hand put the mug in without touching the microwave (its roof, frame or door).
+        (rec,) = [r for r in ep.stages if r["kind"] == "pick_place"]
+        held = 0
+        for t in range(rec["start"], rec["end"], 3):
+            env.set_sim_state(ep.states[t])  # re-runs the physics' forward pass: fresh contacts
+            assert not ex.scene.gripper_touches(holder), t
+            held += ex.scene.gripper_touches(put.object)
+        assert held > 10  # the replay does see contacts: the hand holds the mug for most of it
+
+
 def test_pitched_orientation_leans_the_fingers_forward():
     from scipy.spatial.transform import Rotation
 

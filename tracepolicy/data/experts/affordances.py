@@ -72,6 +72,30 @@ def object_grasp(
     return Grasp(np.array([xy[0], xy[1], z]), finger, "body")
 
 
+def cup_handle_grasp(scene: Scene, body: str, rng: np.random.Generator) -> Grasp | None:
+    """A top-down pinch of the handle standing out of a cup's side (the mug's), the fingers
+    closing across it, the palm just clear of the rim; None when `body` has no such handle. Held
+    so, the hand stays outside the cup's wall on the handle's side, which is what lets a mug go
+    into a microwave whose roof is lower than a hand over the rim (see `cavity`). The handle is
+    the geom whose centre lies furthest from the body's vertical axis, if clearly out of the ring
+    of the wall's geoms."""
+    origin = scene.body_pos(body)
+    geoms = scene.collision_geoms(body)
+    if len(geoms) < 3:
+        return None
+    centres = scene.data.geom_xpos[geoms]
+    dist = np.linalg.norm(centres[:, :2] - origin[:2], axis=1)
+    k = int(np.argmax(dist))
+    if dist[k] < np.median(dist) + 0.01:
+        return None
+    radial = _unit(centres[k, :2] - origin[:2])
+    tangent = np.array([-radial[1], radial[0]])
+    top = scene.world_box(body).hi[2]
+    z = top - scene.palm_depth() - PALM_CLEARANCE - rng.uniform(0.0, 0.004)
+    xy = centres[k, :2] + tangent * rng.uniform(-0.002, 0.002)
+    return Grasp(np.array([xy[0], xy[1], z]), tangent, "handle")
+
+
 def handle_grasp(scene: Scene, drawer_body: str, pull_dir: np.ndarray) -> Grasp:
     """The drawer handle: the collision geometry that sticks out furthest along the pull direction."""
     geoms = scene.collision_geoms(drawer_body, subtree=False)

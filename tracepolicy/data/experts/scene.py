@@ -179,6 +179,13 @@ class Scene:
         z): a top-down grasp cannot close further than this below an object's top."""
         return float(-self._hand_parts()["hand"].hi[2])
 
+    def hand_reach(self, mat: np.ndarray, direction) -> float:
+        """How far the hand (not the fingers) reaches from the grip site along the world
+        `direction` (unit) with the end effector turned to `mat`."""
+        box = self._hand_parts()["hand"]
+        corners = box.center + _CORNER_SIGNS * box.half  # (8, 3) in the eef frame
+        return float(np.max(corners @ mat.T @ np.asarray(direction, dtype=float)))
+
     def _hand_parts(self) -> dict[str, Box]:
         if "_hand_parts" not in self._geom_cache:
             parts: dict[str, list] = {"fingers": [], "hand": []}
