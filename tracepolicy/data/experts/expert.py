@@ -574,7 +574,9 @@ class ScriptedExpert:
             return False
         lo, hi = self._footprint(body)
         z_in = cav.floor + CAVITY_GAP + (grip[2] - box.lo[2])
-        obstacles = scene.obstacle_boxes(self._scene_bodies(), exclude=[body])
+        # In pieces: the open door's world-aligned box, turned 14 degrees off the axis, reaches 5
+        # cm past the door where the hand goes by it (libero_10 task 9, init state 11).
+        obstacles = scene.obstacle_boxes(self._scene_bodies(), exclude=[body], piece=0.03)
         mat = scene.eef_mat
 
         def at(depth: float, lateral: float) -> np.ndarray:  # the grip for the origin there
@@ -606,7 +608,12 @@ class ScriptedExpert:
         ctx.log.append(
             f"into {stage.target}: origin {origin_depth:.3f} m in, lateral {chosen - centre:+.3f}"
         )
-        yield from skills.carry(ctx, body, entry[:2], max(scene.eef_pos[2], z_in))
+        # Carry high enough that the hand clears things on the way (the 20 cm hand's end met the
+        # edge of the half-open door: libero_10 task 9, init state 11).
+        carry_z = self._transit_height(at(-run_in, chosen), mat, obstacles)
+        if scene.eef_pos[2] < carry_z - 0.01:
+            yield from skills.move_to(ctx, [*scene.eef_pos[:2], carry_z], tol=0.015, max_steps=40)
+        yield from skills.carry(ctx, body, entry[:2], max(scene.eef_pos[2], carry_z))
         yield from skills.move_to(ctx, [*scene.eef_pos[:2], z_in], tol=0.008, max_steps=60)
         yield from skills.move_to(
             ctx, [*(final[:2] + held[:2]), z_in], tol=0.006, max_steps=80, speed=0.5
@@ -876,7 +883,13 @@ class ScriptedExpert:
             mat = skills.top_down_orientation(p.radial)
             # The door itself is an obstacle on the way: the hand must come down in front of it.
             obstacles = scene.obstacle_boxes(self._scene_bodies())
-            transit = self._transit_height(stand, mat, obstacles)
+            # Cross above the door's top: turned off the world axes, the door's world-aligned box
+            # is far larger than the door (8.8 cm deep at 76 degrees open), so the check cannot
+            # tell crossing it from standing in front of it. Crossing at the checked height, the
+            # fingertips caught its top edge and swung it wide open (libero_10 task 9, init 11).
+            transit = max(
+                self._transit_height(stand, mat, obstacles), p.top + FINGERTIP_BELOW_GRIP + 0.02
+            )
             ctx.log.append(f"door push at radius {radius:.3f}, transit at z={transit:.3f}")
             if scene.eef_pos[2] < transit - 0.02:
                 yield from skills.move_to(

@@ -213,11 +213,17 @@ class Scene:
         return self._geom_cache["_hand_parts"]
 
     def obstacle_boxes(
-        self, bodies: list[str], exclude: list[str] = (), leave_out: list[str] = ()
+        self,
+        bodies: list[str],
+        exclude: list[str] = (),
+        leave_out: list[str] = (),
+        piece: float | None = None,
     ) -> list[Box]:
         """World boxes of each collision geom of `bodies` (subtrees), leaving out the subtrees
         of `exclude` (the thing being manipulated) and the geoms of the bodies `leave_out`
-        (without their subtrees)."""
+        (without their subtrees). With `piece`, a geom turned off the world axes is cut into
+        pieces about that long first: the world box round a long thin thing at a slant (a door
+        standing half open) is far larger than the thing."""
         skip = set().union(*[self._subtree(b) for b in exclude]) if exclude else set()
         skip |= {self.body_id(b) for b in leave_out}
         out = []
@@ -226,8 +232,27 @@ class Scene:
                 if self.model.geom_bodyid[g] in skip:
                     continue
                 pts = self.geom_corners([g])
-                out.append(Box(pts.min(0), pts.max(0)))
+                box = Box(pts.min(0), pts.max(0))
+                half = self.model.geom_aabb[g][3:]
+                if piece is None or np.prod(box.half) < 1.5 * np.prod(half):
+                    out.append(box)
+                else:
+                    out.extend(self._geom_pieces(g, piece))
         return out
+
+    def _geom_pieces(self, g: int, piece: float) -> list[Box]:
+        """World boxes of a geom's local bounding box cut into pieces at most `piece` long."""
+        centre, half = self.model.geom_aabb[g][:3], self.model.geom_aabb[g][3:]
+        n = np.maximum(np.ceil(2 * half / piece), 1).astype(int)
+        size = 2 * half / n
+        mat = self.data.geom_xmat[g].reshape(3, 3)
+        boxes = []
+        for idx in np.ndindex(*n):
+            c = centre - half + size * (np.array(idx) + 0.5)
+            local = c + _CORNER_SIGNS * size / 2
+            world = self.data.geom_xpos[g] + local @ mat.T
+            boxes.append(Box(world.min(0), world.max(0)))
+        return boxes
 
     def hand_penetration(self, pos, mat, obstacles: list[Box], margin: float = 0.0) -> float:
         """How deep the gripper, with the grip site at `pos` and rotation `mat`, would sink into
