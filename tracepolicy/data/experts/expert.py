@@ -845,11 +845,17 @@ class ScriptedExpert:
                 ctx.gripper = CLOSE
                 ctx.yaw = skills.yaw_for_fingers(np.array([-pull[1], pull[0]]))
                 ctx.orientation = skills.pitched_orientation(-pull, CLOSE_PITCH, ctx.yaw)
-                front = handle + pull * 0.04
+                front = self._push_spot(stage, handle, pull, ctx.orientation) + pull * 0.04
                 yield from skills.move_to(ctx, front + np.array([0, 0, 0.08]), tol=0.015)
                 yield from skills.move_to(ctx, front, tol=0.01, speed=0.6)
-                end = front - pull * (travel + 0.04)
-                yield from skills.slide(ctx, list(np.linspace(front, end, 4)[1:]), speed=0.6)
+                # Push with a carrot ahead of the fingers until the drawer is shut: a fixed end
+                # point reached "within 1 cm" left the drawer 1-6 mm open at full stretch.
+                line = front.copy()
+                for _ in range(max(60, int((travel + 0.04) / 0.002))):
+                    if articulation_is(self.env, scene, stage.target, state):
+                        break
+                    along = (scene.eef_pos - line) @ -pull
+                    yield ctx.action(line - pull * (along + 0.04), speed=0.6)
                 yield from skills.move_to(ctx, scene.eef_pos + pull * 0.05 + [0, 0, 0.06], tol=0.02)
             ctx.orientation = None
             if articulation_is(self.env, scene, stage.target, state):
@@ -915,6 +921,47 @@ class ScriptedExpert:
                 return True
             ctx.log.append(f"close {stage.joint}: q={scene.joint_qpos(stage.joint):.3f}")
         return False
+
+    def _push_spot(self, stage: Stage, handle: np.ndarray, pull: np.ndarray, mat) -> np.ndarray:
+        """Where along a drawer's front the fingers push it shut: the handle, or when the hand
+        there would meet something standing in the drawer (it rides along) or the cabinet once
+        shut, the nearest clear point of the front, nearest the robot first. At the handle the
+        20 cm hand came down onto the bowl just put into libero_10 task 3's bottom drawer and
+        pushed from beside it, at full stretch, 6 mm short of shut."""
+        scene = self.scene
+        side = np.array([-pull[1], pull[0], 0.0])
+        box = scene.world_box(stage.object, subtree=False)
+        lo, hi = sorted([box.lo @ side, box.hi @ side])
+        at = handle @ side
+        riders = scene.obstacle_boxes(
+            [scene.object_body(n) for n in self.env.objects_dict], exclude=[stage.object]
+        )
+        fixtures = scene.obstacle_boxes(
+            [scene.object_body(n) for n in self.env.fixtures_dict], exclude=[stage.object]
+        )
+        _, goal_q = self._open_direction(stage)
+        shut = abs(goal_q - scene.joint_qpos(stage.joint))
+        base = scene.robot_base_pos
+
+        def trouble(p) -> float:  # how deep the hand goes into things, pushing from `p`
+            start = p + pull * 0.01
+            return max(
+                scene.hand_penetration(start, mat, riders, 0.003),
+                scene.hand_penetration(start - pull * shut, mat, fixtures),
+                0.0,
+            )
+
+        if trouble(handle) == 0.0:
+            return handle
+        offsets = np.arange(lo + 0.03 - at, hi - 0.03 - at + 1e-9, 0.01)
+        spots = sorted(
+            (handle + side * o for o in offsets), key=lambda p: np.linalg.norm(p[:2] - base[:2])
+        )
+        scored = [(trouble(p), i, p) for i, p in enumerate(spots)]
+        clear = [p for t, _, p in scored if t == 0.0]
+        best = clear[0] if clear else min(scored, key=lambda x: (x[0], x[1]))[2]
+        self.ctx.log.append(f"drawer pushed {float((best - handle) @ side):+.3f} m off its handle")
+        return best
 
     # -- knobs -----------------------------------------------------------------------------------
     def _turn(self, stage: Stage):
