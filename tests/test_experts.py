@@ -309,6 +309,17 @@ def test_a_stage_whose_goal_already_holds_is_skipped():
     assert any("already holds" in line for line in ex.ctx.log), ex.ctx.log
 
 
+def test_drawer_is_pushed_shut_beside_what_rides_in_it():
+    # libero_10 task 3, init state 7: pushed at its handle, the 20 cm hand came down onto the bowl
+    # just put into the drawer, and pushing from beside it at full stretch left the drawer 6 mm
+    # open (LIBERO's Close for this cabinet needs q >= 0).
+    with _opened("libero_10", 3) as env:
+        ep = attempt(env, 7, seed=_coverage_seed("libero_10", 3, 7))
+        assert ep.success, ep.log
+        assert any("off its handle" in line for line in ep.log), ep.log
+        assert [s["kind"] for s in ep.stages] == ["pick_place", "close"]
+
+
 def test_hinged_door_is_pushed_round_until_shut():
     # libero_90 task 33, "close the microwave": the door turns on a vertical hinge (not a slide
     # joint like a drawer's) and starts ~86 degrees open, its face towards the robot.
