@@ -11,6 +11,7 @@ import heapq
 from collections.abc import Iterator
 from typing import NamedTuple
 
+import mujoco
 import numpy as np
 
 from . import push, skills
@@ -93,7 +94,7 @@ class ScriptedExpert:
         self.failed_stage: int | None = None
         # Footprints (xy lo, hi from the origin) as the objects stood when first needed.
         self._footprints: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        self._cavities: dict[str, Cavity | None] = {}
+        self._cavities: dict[tuple[str, str], Cavity | None] = {}
 
     # -- the action stream -----------------------------------------------------------------------
     def actions(self) -> Iterator[np.ndarray]:
@@ -537,14 +538,15 @@ class ScriptedExpert:
 
     def _cavity(self, stage: Stage) -> Cavity | None:
         """The enclosure an `In` placement goes into through one open side, or None."""
-        if stage.object not in self._cavities:
+        key = (stage.object, stage.target)
+        if key not in self._cavities:
             target, found = stage.target, None
             into_site = stage.predicate[:1] == ["in"] and target in self.env.object_sites_dict
             if into_site and self.scene.has_site(target):
                 holder = self.scene.site_body(target)
                 found = find_cavity(self.scene, self.scene.site_pos(target), holder)
-            self._cavities[stage.object] = found
-        return self._cavities[stage.object]
+            self._cavities[key] = found
+        return self._cavities[key]
 
     def _put_into_cavity(self, stage: Stage, cav: Cavity):
         """Carry the held thing level in front of the opening, slide it in just above the floor
@@ -791,9 +793,9 @@ class ScriptedExpert:
         Hinged doors: push shut (`_swing_shut`)."""
         scene, ctx = self.scene, self.ctx
         joint_type = self.env.sim.model.jnt_type[self.env.sim.model.joint_name2id(stage.joint)]
-        if joint_type == 3 and stage.kind == "close":
+        if joint_type == mujoco.mjtJoint.mjJNT_HINGE and stage.kind == "close":
             return (yield from self._swing_shut(stage))
-        if joint_type != 2:
+        if joint_type != mujoco.mjtJoint.mjJNT_SLIDE:
             ctx.log.append(
                 f"{stage.joint}: only drawers (slide joints) open; hinged doors only close"
             )
@@ -882,9 +884,8 @@ class ScriptedExpert:
             z = p.top - DOOR_PUSH_DEPTH + FINGERTIP_BELOW_GRIP
             ctx.gripper = CLOSE
             ctx.orientation = None
-            ctx.yaw = skills.yaw_for_fingers(
-                p.radial
-            )  # fingers along the face: it meets their side
+            # The fingers close along the face, so it meets their side.
+            ctx.yaw = skills.yaw_for_fingers(p.radial)
             stand = np.array([*(p.point[:2] - p.along * (PUSHER_HALF_WIDTH + 0.05)), z])
             mat = skills.top_down_orientation(p.radial)
             # The door itself is an obstacle on the way: the hand must come down in front of it.
