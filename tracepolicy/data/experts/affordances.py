@@ -136,17 +136,16 @@ def door_push(scene: Scene, door_body: str, hinge: np.ndarray, sense: float, rad
     # The door's direction from the hinge: the long horizontal axis of its widest geom (the
     # panel), pointing away from the hinge. The middle of all its geometry would lean towards a
     # handle that sticks out of the face (7 degrees on the microwave).
-    widest, axis, best = 0, np.zeros(2), -1.0
+    widest, u, best = 0, np.zeros(2), -1.0
     for g in geoms:
         half = scene.model.geom_aabb[g][3:]
         mat = scene.data.geom_xmat[g].reshape(3, 3)
         for k in range(3):
             horizontal = np.linalg.norm(mat[:2, k])
             if horizontal > 0.9 and half[k] > best:
-                widest, axis, best = g, mat[:2, k] / horizontal, half[k]
-    if (scene.data.geom_xpos[widest][:2] - hinge[:2]) @ axis < 0:
-        axis = -axis
-    u = axis
+                widest, u, best = g, mat[:2, k] / horizontal, half[k]
+    if (scene.data.geom_xpos[widest][:2] - hinge[:2]) @ u < 0:
+        u = -u
     along = sense * np.array([-u[1], u[0]])  # z x u, turned with the sense of rotation
     out = -along
     face = -np.inf

@@ -76,6 +76,6 @@ def find_cavity(scene: Scene, region_centre: np.ndarray, holder: str) -> Cavity 
     # The opening: where the roof ends on the open side.
     roof = [b for b in above if b.lo[2] <= ceiling + 1e-6]
     opening = max(b.hi[axis] for b in roof) if out[axis] > 0 else min(b.lo[axis] for b in roof)
-    across = [j for j, d in enumerate(_SIDES) if d[axis] == 0]  # the two sides across `out`
-    lo, hi = sorted(faces[j] for j in across)
+    sides_across = [j for j, d in enumerate(_SIDES) if d[axis] == 0]  # the two across `out`
+    lo, hi = sorted(faces[j] for j in sides_across)
     return Cavity(out.copy(), float(opening), float(floor), float(ceiling), (float(lo), float(hi)))

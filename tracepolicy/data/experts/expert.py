@@ -605,22 +605,23 @@ class ScriptedExpert:
         if chosen is None:
             ctx.log.append(f"no clear way into {stage.target} for the hand holding {body}")
             return False
-        final = at(origin_depth, chosen) - held * [1, 1, 0]
-        entry = at(-run_in, chosen) - held * [1, 1, 0]
+        grip_in, grip_entry = at(origin_depth, chosen), at(-run_in, chosen)
         ctx.log.append(
             f"into {stage.target}: origin {origin_depth:.3f} m in, lateral {chosen - centre:+.3f}"
         )
         # Carry high enough that the hand clears things on the way (the 20 cm hand's end met the
         # edge of the half-open door: libero_10 task 9, init state 11).
-        carry_z = self._transit_height(at(-run_in, chosen), mat, obstacles)
+        carry_z = self._transit_height(grip_entry, mat, obstacles)
         if scene.eef_pos[2] < carry_z - 0.01:
             yield from skills.move_to(ctx, [*scene.eef_pos[:2], carry_z], tol=0.015, max_steps=40)
-        yield from skills.carry(ctx, body, entry[:2], max(scene.eef_pos[2], carry_z))
-        yield from skills.move_to(ctx, [*scene.eef_pos[:2], z_in], tol=0.008, max_steps=60)
-        yield from skills.move_to(
-            ctx, [*(final[:2] + held[:2]), z_in], tol=0.006, max_steps=80, speed=0.5
+        yield from skills.carry(
+            ctx, body, grip_entry[:2] - held[:2], max(scene.eef_pos[2], carry_z)
         )
-        yield from skills.lower_until_contact(ctx, body, cav.floor, object_xy=final[:2])
+        yield from skills.move_to(ctx, [*scene.eef_pos[:2], z_in], tol=0.008, max_steps=60)
+        yield from skills.move_to(ctx, grip_in, tol=0.006, max_steps=80, speed=0.5)
+        yield from skills.lower_until_contact(
+            ctx, body, cav.floor, object_xy=grip_in[:2] - held[:2]
+        )
         yield from skills.hold(ctx, 8, OPEN)
         yield from skills.move_to(ctx, scene.eef_pos + out * 0.08, tol=0.015, max_steps=40)
         yield from skills.move_to(ctx, scene.eef_pos + [0, 0, 0.06], tol=0.02, max_steps=30)
