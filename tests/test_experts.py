@@ -270,6 +270,35 @@ def test_expert_plans_once_things_thrown_up_at_reset_have_landed():
 
 
 @pytest.mark.slow
+def test_bowl_leaning_on_its_edge_is_drawn_clear_and_falls_level():
+    # libero_spatial task 5 ("the black bowl on the ramekin"): at reset the bowl slides off the
+    # ramekin and rests on its edge, leaning on it at ~50 degrees. The rim grasp's height used to
+    # come from the bowl's world box, whose top is the high side: on the wall a quarter turn round,
+    # that put the fingers 2 cm above the rim, closing on nothing.
+    from tracepolicy.data.experts.affordances import TILTED_DISH, object_grasp
+    from tracepolicy.data.experts.expert import REST_SPEED
+
+    with _opened("libero_spatial", 5) as env:
+        ex = _expert_at(env, 0)
+        stream = ex.actions()
+        while ex.scene.max_free_body_speed() >= REST_SPEED:
+            env.step_physics(next(stream))
+        stage = ex.stages[0]
+        category = ex._category(stage.bddl_object)
+        assert ex._dish_tilt(stage.object, category) > np.radians(40)  # the case this is about
+        g = object_grasp(ex.scene, stage.object, category, ex.rng)
+        rim_z = g.pos[2] + g.rim.drop
+        assert ex.scene.world_box(stage.object).hi[2] - g.rim.drop > rim_z + 0.01  # the old height
+        # A quarter turn from the lean, where the wall stands upright: the fingers close across it.
+        lean = ex.scene.body_mat(stage.object)[:2, 2]
+        assert abs(g.finger_dir @ lean) / np.linalg.norm(lean) < np.sin(0.2) + 1e-6
+        assert ex._dish_tilt(stage.object, category) > TILTED_DISH
+        ep = attempt(env, 0, seed=_coverage_seed("libero_spatial", 5, 0))
+    assert ep.success, ep.log
+    assert any(line.startswith("drew the leaning") for line in ep.log), ep.log
+
+
+@pytest.mark.slow
 def test_two_things_put_into_one_region_go_side_by_side():
     # libero_10 task 8: both moka pots onto the stove's cook region (15 cm square; a pot is 8 x 15
     # cm). Both used to be aimed at its centre: the second came down on the first and shoved it

@@ -17,6 +17,17 @@ from .scene import Scene
 
 RIM_KEYWORDS = ("bowl", "plate", "ramekin", "pan", "basket", "mug")
 PALM_CLEARANCE = 0.012  # a body grasp keeps the palm this far above the object's top
+TILTED_DISH = np.radians(10)  # a dish leaning more than this is taken where its wall stands upright
+
+
+@dataclass(frozen=True)
+class RimSpot:
+    """Where round a dish's rim a rim grasp is (so it can be moved round the rim, see `rim_grasp`)."""
+
+    body: str
+    angle: float  # horizontal direction from the rim's centre (radians)
+    inset: float  # the grip this far inside the rim
+    drop: float  # and this far below it
 
 
 @dataclass(frozen=True)
@@ -26,6 +37,7 @@ class Grasp:
     kind: str  # "rim", "body" or "handle"
     tilt: float = 0.0  # radians the hand leans about the finger axis from pointing straight down
     centre: np.ndarray | None = None  # (2,) a rim grasp's dish centre: where the rim goes round
+    rim: RimSpot | None = None  # a rim grasp's place on the rim
 
 
 def is_rim_object(category: str) -> bool:
@@ -50,12 +62,21 @@ def object_grasp(
     if is_rim_object(category):
         # The rim nearest +y world proved reachable and keeps the bowl level when set down.
         base = np.pi / 2 if toward is None else float(np.arctan2(toward[1], toward[0]))
-        angle = base + rng.uniform(-0.35, 0.35)
-        radial = np.array([np.cos(angle), np.sin(angle)])
-        radius = min(box.half[0], box.half[1])
-        xy = centre[:2] + radial * (radius - rng.uniform(0.004, 0.008))
-        z = max(top - rng.uniform(0.018, 0.026), bottom + 0.01)
-        return Grasp(np.array([xy[0], xy[1], z]), radial, "rim", centre=centre[:2].copy())
+        spread = 0.35
+        if np.arccos(np.clip(mat[2, 2], -1.0, 1.0)) > TILTED_DISH:
+            # A dish on its edge: take its wall a quarter turn from where it leans, where the
+            # wall stands upright for the fingers and the dish hangs level from them once lifted.
+            lean = _unit(mat[:2, 2])
+            quarters = [np.arctan2(s * lean[0], -s * lean[1]) for s in (1.0, -1.0)]
+            base = min(quarters, key=lambda q: abs(np.angle(np.exp(1j * (q - base)))))
+            spread = 0.2
+        return rim_grasp(
+            scene,
+            body,
+            base + rng.uniform(-spread, spread),
+            inset=rng.uniform(0.004, 0.008),
+            drop=rng.uniform(0.018, 0.026),
+        )
     # Close across the narrower of the body's own x and y sides. libero_object's bottles stand on
     # their own y axis, so this is the wider of their two horizontal sides (5.3-5.6 cm for the tall
     # ones); it fits the open hand.
@@ -70,6 +91,32 @@ def object_grasp(
     z = float(np.clip(z, bottom + 0.012, top - 0.012))
     xy = centre[:2] + rng.uniform(-0.004, 0.004, size=2)
     return Grasp(np.array([xy[0], xy[1], z]), finger, "body")
+
+
+def rim_grasp(scene: Scene, body: str, angle: float, inset: float, drop: float) -> Grasp:
+    """The fingers straddling a dish's wall where its rim lies in the horizontal direction `angle`
+    from the rim's centre: `inset` inside the rim and `drop` below it. The rim is the top circle of
+    the dish's own frame, so it tilts with the dish: a bowl slid off a ramekin rests on its edge
+    at ~50 degrees, and there the rim runs 8 cm lower on one side than the dish's highest point."""
+    box = scene.body_frame_box(body)
+    pos, mat = scene.body_pos(body), scene.body_mat(body)
+    rim_centre = pos + mat @ (box.center + np.array([0.0, 0.0, box.half[2]]))
+    radius = min(box.half[0], box.half[1])
+    want = np.array([np.cos(angle), np.sin(angle)])
+    # The rim point whose horizontal direction from the centre is `want`: solve in the dish's frame.
+    local = np.linalg.solve(mat[:2, :2], want) if abs(mat[2, 2]) > 0.1 else want
+    local = local / np.linalg.norm(local)
+    rim = rim_centre + mat @ np.array([local[0] * radius, local[1] * radius, 0.0])
+    radial = _unit(rim[:2] - rim_centre[:2])
+    xy = rim[:2] - radial * inset
+    z = max(rim[2] - drop, scene.world_box(body).lo[2] + 0.01)
+    return Grasp(
+        np.array([xy[0], xy[1], z]),
+        radial,
+        "rim",
+        centre=rim_centre[:2].copy(),
+        rim=RimSpot(body, float(np.arctan2(radial[1], radial[0])), inset, drop),
+    )
 
 
 def cup_handle_grasp(scene: Scene, body: str, rng: np.random.Generator) -> Grasp | None:

@@ -16,6 +16,7 @@ import numpy as np
 
 from . import push, skills
 from .affordances import (
+    TILTED_DISH,
     Grasp,
     _unit,
     cup_handle_grasp,
@@ -23,6 +24,7 @@ from .affordances import (
     handle_grasp,
     is_rim_object,
     object_grasp,
+    rim_grasp,
 )
 from .cavity import Cavity, find_cavity
 from .plan import Stage, _articulated_object, articulation_is, plan_task
@@ -51,6 +53,7 @@ TILTS = (0.0, -0.3, 0.3)  # the hand leaning about the finger axis
 CLOSE_PITCH = np.radians(35)  # a drawer is pushed shut with the fingers leaning this far forward
 SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from under something
 PLACE_GAP = 0.01  # an object set down in a region keeps this far from what already stands there
+LEVEL_DRAG = 0.08  # the furthest a leaning dish is drawn along the table to fall level (m)
 REST_SPEED = 0.02  # m/s: the scene is at rest when no object moves faster
 REST_WAIT_STEPS = 40  # at most this long (2 s) for it to come to rest before the first stage
 # A hinged door is pushed with the closed fingertips this far below its top, so that only the
@@ -137,9 +140,25 @@ class ScriptedExpert:
     def _pick(self, stage: Stage):
         scene, ctx = self.scene, self.ctx
         category = self._category(stage.bddl_object)
+        levelled = False
         for _attempt in range(3):
             g, obstacles = self.choose_grasp(stage, category)
-            ok = yield from skills.grasp(ctx, g, stage.object, via=self._grasp_route(g, obstacles))
+            # To draw a leaning dish along the table, a hold of the rim's top is enough: close as
+            # soon as the hand, landing on the dish's high side, stops coming down.
+            drag = not levelled and self._dish_tilt(stage.object, category) > TILTED_DISH
+            route = self._grasp_route(g, obstacles)
+            # Having just let go of a levelled dish, the hand is right over it: come down from low.
+            ok = yield from skills.grasp(
+                ctx,
+                g,
+                stage.object,
+                approach=0.05 if levelled else 0.08,
+                settle=2 if drag else 0,
+                via=route,
+            )
+            if ok and drag:
+                levelled = yield from self._set_dish_level(stage, obstacles)
+                continue
             if ok:
                 yield from self._slide_out(stage, g, obstacles)
                 z_obj, z_eef = scene.body_pos(stage.object)[2], scene.eef_pos[2]
@@ -152,6 +171,49 @@ class ScriptedExpert:
             ctx.log.append(f"grasp of {stage.object} failed, retrying")
             yield from skills.release(ctx, retreat=0.06)
         return False
+
+    def _dish_tilt(self, body: str, category: str) -> float:
+        """How far (radians) a dish's axis leans from upright; 0 for anything not a dish."""
+        if not is_rim_object(category):
+            return 0.0
+        return float(np.arccos(np.clip(self.scene.body_mat(body)[2, 2], -1.0, 1.0)))
+
+    def _set_dish_level(self, stage: Stage, obstacles: list):
+        """A dish resting on its edge against something (libero_spatial task 5: the bowl slides
+        off the ramekin at reset and leans on it at ~50 degrees) cannot be lifted by its wall: the
+        hand's 20 cm length lands on the high side, the fingers hold only the rim's top 1 cm, and
+        the dish slips out on the lift. Held by the wall, it is drawn along the table the way it
+        leans until clear of what it leans on, and let go. It falls back towards level (to 3-24
+        degrees in task 5), where it is picked again."""
+        scene, ctx = self.scene, self.ctx
+        lean = _unit(scene.body_mat(stage.object)[:2, 2])
+        box = scene.world_box(stage.object)
+        clear = next(
+            (
+                d
+                for d in np.arange(0.01, LEVEL_DRAG + 1e-9, 0.01)
+                if not any(self._overlaps(box, lean * d, o) for o in obstacles)
+            ),
+            LEVEL_DRAG,
+        )
+        target = scene.eef_pos + [*(lean * (clear + 0.03)), 0.0]
+        yield from skills.move_to(ctx, target, tol=0.008, max_steps=60, speed=min(ctx.speed, 0.5))
+        yield from skills.release(ctx, retreat=0.04)
+        for _ in range(REST_WAIT_STEPS):
+            if scene.max_free_body_speed() < REST_SPEED:
+                break
+            yield ctx.action(scene.eef_pos)
+        tilt = np.degrees(self._dish_tilt(stage.object, self._category(stage.bddl_object)))
+        ctx.log.append(
+            f"drew the leaning {stage.object} {clear + 0.03:.2f} m clear: now {tilt:.0f} deg"
+        )
+        return True
+
+    @staticmethod
+    def _overlaps(box, shift, other) -> bool:
+        """Whether `box` moved by `shift` (horizontal) overlaps `other` in plan view and height."""
+        lo, hi = box.lo + [*shift, 0.0], box.hi + [*shift, 0.0]
+        return bool(np.all(other.lo < hi) and np.all(other.hi > lo))
 
     def choose_grasp(self, stage: Stage, category: str | None = None) -> tuple[Grasp, list]:
         """The grasp a pick of `stage.object` goes for (drawn at random, then moved clear of
@@ -229,12 +291,16 @@ class ScriptedExpert:
         fingers = FINGER_TURNS if rim else FINGER_TURNS[:3]
         best, best_key = g, ((0, misplaced, 0.0) if pen <= GRASP_TOLERANCE else (1, pen))
         for a in turns:
-            xy = g.pos[:2] if g.centre is None else g.centre + _rotated(g.pos[:2] - g.centre, a)
-            pos = np.array([*xy, g.pos[2]])
+            if g.rim is not None:  # round the rim, following its height where the dish tilts
+                spot = g.rim
+                turned = rim_grasp(self.scene, spot.body, spot.angle + a, spot.inset, spot.drop)
+            else:
+                xy = g.pos[:2] if g.centre is None else g.centre + _rotated(g.pos[:2] - g.centre, a)
+                turned = Grasp(np.array([*xy, g.pos[2]]), _rotated(g.finger_dir, a), g.kind)
             for f in fingers:
-                finger = _rotated(g.finger_dir, a + f)
+                finger = _rotated(turned.finger_dir, f)
                 for tilt in TILTS:
-                    cand = Grasp(pos, finger, g.kind, tilt, g.centre)
+                    cand = Grasp(turned.pos, finger, g.kind, tilt, turned.centre, turned.rim)
                     p = self._descent_penetration(cand, obstacles)
                     # Clear ones by misplacement, then by how little they turn; else the least deep.
                     key = (
