@@ -164,6 +164,41 @@ def test_far_bowl_is_taken_by_a_rim_side_within_reach():
 
 
 @pytest.mark.slow
+def test_bowl_under_an_open_drawer_is_pinched_square_to_its_wall(monkeypatch):
+    # libero_goal task 3, init state 28: the bowl stands partly under the top drawer just opened,
+    # so the default rim grasp's descent meets the drawer. The clear grasp then chosen turned the
+    # fingers 46 degrees off the rim's normal: they pinched the wall aslant and the bowl turned
+    # out of them on the lift. Finger turns now count double against the other changes, and the
+    # grasp chosen turns them 34 degrees, the hand leaning 17 degrees about them instead.
+    from tracepolicy.data.experts import expert as expert_module
+    from tracepolicy.data.experts.affordances import object_grasp
+
+    def finger_turn(g) -> float:
+        radial = (g.pos[:2] - g.centre) / np.linalg.norm(g.pos[:2] - g.centre)
+        return float(np.arccos(min(1.0, abs(g.finger_dir @ radial))))
+
+    with _opened("libero_goal", 3) as env:
+        ex = _expert_at(env, 28)
+        stream = ex.actions()
+        while ex.current_stage < 1:  # open the drawer first
+            env.step_physics(next(stream))
+        stage = ex.stages[1]
+        obstacles = ex.scene.obstacle_boxes(ex._scene_bodies(), exclude=[stage.object])
+        g = object_grasp(ex.scene, stage.object, ex._category(stage.bddl_object), ex.rng)
+        assert ex._descent_penetration(g, obstacles) > 0.02  # the case this is about
+        place = ex._resting_place(stage)
+        square = ex._clear_grasp(g, obstacles, place)
+        monkeypatch.setattr(expert_module, "FINGER_TURN_COST", 1.0)
+        aslant = ex._clear_grasp(g, obstacles, place)
+        assert finger_turn(aslant) > np.radians(40)
+        assert finger_turn(square) < finger_turn(aslant) - np.radians(8)
+        assert ex._descent_penetration(square, obstacles) <= expert_module.GRASP_TOLERANCE
+        monkeypatch.undo()
+        ep = attempt(env, 28, seed=_coverage_seed("libero_goal", 3, 28))
+    assert ep.success, ep.log
+
+
+@pytest.mark.slow
 def test_bowl_put_in_a_drawer_is_held_where_the_hand_clears_the_cabinet():
     # libero_10 task 3: the bowl goes into the open bottom drawer, then the drawer is pushed shut.
     # Held by its default (+y) rim side, the hand's length runs into the cabinet's front over

@@ -50,6 +50,9 @@ GRASP_CLEARANCE = 0.004  # an alternative grasp must keep this clear of everythi
 RIM_TURNS = np.radians(np.arange(-180, 180, 15))  # other places round a dish's rim
 FINGER_TURNS = (0.0, -0.3, 0.3, -0.6, 0.6, -0.8, 0.8)  # fingers turned off the rim's normal
 TILTS = (0.0, -0.3, 0.3)  # the hand leaning about the finger axis
+FINGER_TURN_COST = (
+    2.0  # a finger turn off a rim's normal counts this many times a turn round the rim
+)
 CLOSE_PITCH = np.radians(35)  # a drawer is pushed shut with the fingers leaning this far forward
 SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from under something
 PLACE_GAP = 0.01  # an object set down in a region keeps this far from what already stands there
@@ -303,11 +306,13 @@ class ScriptedExpert:
                     cand = Grasp(turned.pos, finger, g.kind, tilt, turned.centre, turned.rim)
                     p = self._descent_penetration(cand, obstacles)
                     # Clear ones by misplacement, then by how little they turn; else the least deep.
+                    # Fingers turned off a rim's normal pinch its wall aslant, and the dish can
+                    # turn out of them on the lift: they count double against going round the rim.
                     key = (
                         (
                             0,
                             self._misplacement(cand, place) if rim else 0.0,
-                            abs(a) + abs(f) + abs(tilt) + p,
+                            abs(a) + FINGER_TURN_COST * abs(f) + abs(tilt) + p,
                         )
                         if p <= -GRASP_CLEARANCE
                         else (1, p)
