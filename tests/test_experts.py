@@ -384,6 +384,36 @@ def test_drawer_is_pushed_shut_beside_what_rides_in_it():
         assert [s["kind"] for s in ep.stages] == ["pick_place", "close"]
 
 
+def test_drawer_is_pushed_shut_clear_of_the_handle_above(monkeypatch):
+    # libero_10 task 3, init state 27: the bottom drawer's handle looked clear to push at, but as
+    # the drawer shut, the hand's lower edge met the middle drawer's handle, 3 cm proud of the
+    # front, and the drawer stopped 4 mm short. The check now keeps a 1 cm margin to the cabinet.
+    from tracepolicy.data.experts import expert as expert_module
+
+    with _opened("libero_10", 3) as env:
+        ex = _expert_at(env, 27)
+        stream = ex.actions()
+        while ex.current_stage < 1:  # the bowl into the drawer first
+            env.step_physics(next(stream))
+        stage = ex.stages[1]
+        pull, _ = ex._open_direction(stage)
+        handle = expert_module.handle_grasp(ex.scene, stage.object, pull).pos
+        mat = expert_module.skills.pitched_orientation(
+            -pull,
+            expert_module.CLOSE_PITCH,
+            expert_module.skills.yaw_for_fingers(np.array([-pull[1], pull[0]])),
+        )
+        monkeypatch.setattr(expert_module, "SHUT_MARGIN", 0.0)
+        assert np.allclose(
+            ex._push_spot(stage, handle, pull, mat), handle
+        )  # the case this is about
+        monkeypatch.undo()
+        assert not np.allclose(ex._push_spot(stage, handle, pull, mat), handle)
+        ep = attempt(env, 27, seed=_coverage_seed("libero_10", 3, 27))
+    assert ep.success, ep.log
+    assert any("off its handle" in line for line in ep.log), ep.log
+
+
 def test_hinged_door_is_pushed_round_until_shut():
     # libero_90 task 33, "close the microwave": the door turns on a vertical hinge (not a slide
     # joint like a drawer's) and starts ~86 degrees open, its face towards the robot.

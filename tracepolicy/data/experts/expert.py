@@ -53,6 +53,7 @@ TILTS = (0.0, -0.3, 0.3)  # the hand leaning about the finger axis
 FINGER_TURN_COST = (
     2.0  # a finger turn off a rim's normal counts this many times a turn round the rim
 )
+SHUT_MARGIN = 0.01  # the hand pushing a drawer shut keeps this far from the cabinet, as checked (m)
 CLOSE_PITCH = np.radians(35)  # a drawer is pushed shut with the fingers leaning this far forward
 SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from under something
 PLACE_GAP = 0.01  # an object set down in a region keeps this far from what already stands there
@@ -1020,7 +1021,7 @@ class ScriptedExpert:
             start = p + pull * 0.01
             return max(
                 scene.hand_penetration(start, mat, riders, 0.003),
-                scene.hand_penetration(start - pull * shut, mat, fixtures),
+                scene.hand_penetration(start - pull * shut, mat, fixtures, SHUT_MARGIN),
                 0.0,
             )
 
