@@ -168,7 +168,7 @@ def test_bowl_under_an_open_drawer_is_pinched_square_to_its_wall(monkeypatch):
     # libero_goal task 3, init state 28: the bowl stands partly under the top drawer just opened,
     # so the default rim grasp's descent meets the drawer. The clear grasp then chosen turned the
     # fingers 46 degrees off the rim's normal: they pinched the wall aslant and the bowl turned
-    # out of them on the lift. Finger turns now count double against the other changes, and the
+    # out of them on the lift. Finger turns now count three times the other changes, and the
     # grasp chosen turns them 34 degrees, the hand leaning 17 degrees about them instead.
     from tracepolicy.data.experts import expert as expert_module
     from tracepolicy.data.experts.affordances import object_grasp

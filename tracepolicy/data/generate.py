@@ -24,7 +24,7 @@ import numpy as np
 
 from tracepolicy import paths
 
-GENERATOR_VERSION = "expert-21"
+GENERATOR_VERSION = "expert-22"
 REPORT_NAME = "generation_report.json"
 # Official obs key of each camera's frames.
 CAMERA_OBS_KEYS = {"agentview": "agentview_rgb", "robot0_eye_in_hand": "eye_in_hand_rgb"}

@@ -50,9 +50,8 @@ GRASP_CLEARANCE = 0.004  # an alternative grasp must keep this clear of everythi
 RIM_TURNS = np.radians(np.arange(-180, 180, 15))  # other places round a dish's rim
 FINGER_TURNS = (0.0, -0.3, 0.3, -0.6, 0.6, -0.8, 0.8)  # fingers turned off the rim's normal
 TILTS = (0.0, -0.3, 0.3)  # the hand leaning about the finger axis
-FINGER_TURN_COST = (
-    2.0  # a finger turn off a rim's normal counts this many times a turn round the rim
-)
+# A finger turn off a rim's normal counts this many times a turn round the rim (`_clear_grasp`).
+FINGER_TURN_COST = 3.0
 SHUT_MARGIN = 0.01  # the hand pushing a drawer shut keeps this far from the cabinet, as checked (m)
 CLOSE_PITCH = np.radians(35)  # a drawer is pushed shut with the fingers leaning this far forward
 SLIDE_HOVER = 0.005  # a held thing is raised this much while slid out from under something
