@@ -44,6 +44,11 @@ def is_rim_object(category: str) -> bool:
     return any(k in category.lower() for k in RIM_KEYWORDS)
 
 
+def axis_tilt(mat: np.ndarray) -> float:
+    """How far (radians) a body's own z axis leans from world up."""
+    return float(np.arccos(np.clip(mat[2, 2], -1.0, 1.0)))
+
+
 def _unit(v) -> np.ndarray:
     v = np.asarray(v, dtype=float)[:2]
     return v / (np.linalg.norm(v) + 1e-9)
@@ -63,7 +68,7 @@ def object_grasp(
         # The rim nearest +y world proved reachable and keeps the bowl level when set down.
         base = np.pi / 2 if toward is None else float(np.arctan2(toward[1], toward[0]))
         spread = 0.35
-        if np.arccos(np.clip(mat[2, 2], -1.0, 1.0)) > TILTED_DISH:
+        if axis_tilt(mat) > TILTED_DISH:
             # A dish on its edge: take its wall a quarter turn from where it leans, where the
             # wall stands upright for the fingers and the dish hangs level from them once lifted.
             lean = _unit(mat[:2, 2])

@@ -19,6 +19,7 @@ from .affordances import (
     TILTED_DISH,
     Grasp,
     _unit,
+    axis_tilt,
     cup_handle_grasp,
     door_push,
     handle_grasp,
@@ -107,10 +108,7 @@ class ScriptedExpert:
         # Some init states leave things in flight after the protocol's settle steps (libero_10
         # task 1: the milk starts 2.7 cm into the table and is thrown ~40 cm up, and so are the
         # ketchup and the orange juice). Plan on where they land, not where they are in the air.
-        for _ in range(REST_WAIT_STEPS):
-            if self.scene.max_free_body_speed() < REST_SPEED:
-                break
-            yield self.ctx.action(self.scene.eef_pos)
+        yield from self._wait_for_rest()
         for i, stage in enumerate(self.stages):
             self.current_stage = i
             if self._predicate_holds(stage):
@@ -133,6 +131,13 @@ class ScriptedExpert:
         # Nothing left to do: hold still with the gripper open until the episode ends.
         self.ctx.gripper = OPEN
         while True:
+            yield self.ctx.action(self.scene.eef_pos)
+
+    def _wait_for_rest(self):
+        """Hold still until nothing moves faster than `REST_SPEED` (at most `REST_WAIT_STEPS`)."""
+        for _ in range(REST_WAIT_STEPS):
+            if self.scene.max_free_body_speed() < REST_SPEED:
+                return
             yield self.ctx.action(self.scene.eef_pos)
 
     # -- pick and place --------------------------------------------------------------------------
@@ -177,9 +182,7 @@ class ScriptedExpert:
 
     def _dish_tilt(self, body: str, category: str) -> float:
         """How far (radians) a dish's axis leans from upright; 0 for anything not a dish."""
-        if not is_rim_object(category):
-            return 0.0
-        return float(np.arccos(np.clip(self.scene.body_mat(body)[2, 2], -1.0, 1.0)))
+        return axis_tilt(self.scene.body_mat(body)) if is_rim_object(category) else 0.0
 
     def _set_dish_level(self, stage: Stage, obstacles: list):
         """A dish resting on its edge against something (libero_spatial task 5: the bowl slides
@@ -195,28 +198,19 @@ class ScriptedExpert:
             (
                 d
                 for d in np.arange(0.01, LEVEL_DRAG + 1e-9, 0.01)
-                if not any(self._overlaps(box, lean * d, o) for o in obstacles)
+                if self._path_clear(box, lean * d, obstacles, rise=0.0)
             ),
             LEVEL_DRAG,
         )
         target = scene.eef_pos + [*(lean * (clear + 0.03)), 0.0]
         yield from skills.move_to(ctx, target, tol=0.008, max_steps=60, speed=min(ctx.speed, 0.5))
         yield from skills.release(ctx, retreat=0.04)
-        for _ in range(REST_WAIT_STEPS):
-            if scene.max_free_body_speed() < REST_SPEED:
-                break
-            yield ctx.action(scene.eef_pos)
+        yield from self._wait_for_rest()
         tilt = np.degrees(self._dish_tilt(stage.object, self._category(stage.bddl_object)))
         ctx.log.append(
             f"drew the leaning {stage.object} {clear + 0.03:.2f} m clear: now {tilt:.0f} deg"
         )
         return True
-
-    @staticmethod
-    def _overlaps(box, shift, other) -> bool:
-        """Whether `box` moved by `shift` (horizontal) overlaps `other` in plan view and height."""
-        lo, hi = box.lo + [*shift, 0.0], box.hi + [*shift, 0.0]
-        return bool(np.all(other.lo < hi) and np.all(other.hi > lo))
 
     def choose_grasp(self, stage: Stage, category: str | None = None) -> tuple[Grasp, list]:
         """The grasp a pick of `stage.object` goes for (drawn at random, then moved clear of
@@ -307,7 +301,7 @@ class ScriptedExpert:
                     p = self._descent_penetration(cand, obstacles)
                     # Clear ones by misplacement, then by how little they turn; else the least deep.
                     # Fingers turned off a rim's normal pinch its wall aslant, and the dish can
-                    # turn out of them on the lift: they count double against going round the rim.
+                    # turn out of them on the lift: they count `FINGER_TURN_COST` times a turn round it.
                     key = (
                         (
                             0,
@@ -445,10 +439,10 @@ class ScriptedExpert:
             for dz in np.arange(0.0, 0.25, 0.02)
         )
 
-    def _path_clear(self, body_box, shift, obstacles: list) -> bool:
-        """Whether the held thing, raised by `SLIDE_HOVER` and moved by `shift`, meets nothing."""
-        lo = body_box.lo + [*shift, SLIDE_HOVER]
-        hi = body_box.hi + [*shift, SLIDE_HOVER]
+    def _path_clear(self, body_box, shift, obstacles: list, rise: float = SLIDE_HOVER) -> bool:
+        """Whether the held thing, raised by `rise` and moved by `shift`, meets nothing."""
+        lo = body_box.lo + [*shift, rise]
+        hi = body_box.hi + [*shift, rise]
         return not any(np.all(o.lo < hi) and np.all(o.hi > lo) for o in obstacles)
 
     def _slide_out(self, stage: Stage, g: Grasp, obstacles: list):
