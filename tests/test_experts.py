@@ -108,7 +108,7 @@ def test_unsupported_goal_names_task_and_predicate():
 
 
 # libero_goal tasks whose experts reach the goal, and two init states each; the rate over all 50 init
-# states is measured by `python -m tracepolicy.data generate ... coverage_only=true` (README). Task 5
+# states is measured by `python -m tracepolicy.data generate ... coverage_only=true` (docs/EXPERTS.md). Task 5
 # (the plate towed by its rim round the cream cheese) succeeds on 40 of 50 and is seed-sensitive.
 WORKING = dict.fromkeys([0, 1, 2, 3, 4, 6, 7, 8, 9], (0, 1)) | {5: (5, 10)}
 
