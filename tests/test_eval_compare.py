@@ -11,7 +11,15 @@ from tracepolicy.eval.records import EpisodeLog, EpisodeRecord
 from tracepolicy.eval.report import write_reports
 
 
-def _write_run(folder, label, successes_by_task, suite="libero_goal", seed_offset=0, digest="abc"):
+def _write_run(
+    folder,
+    label,
+    successes_by_task,
+    suite="libero_goal",
+    seed_offset=0,
+    digest="abc",
+    half_done=None,  # two goal conditions per task: failures with k in half_done met one of them
+):
     log = EpisodeLog(folder / "episodes.jsonl")
     for task_id, wins in successes_by_task.items():
         for k, win in enumerate(wins):
@@ -26,6 +34,8 @@ def _write_run(folder, label, successes_by_task, suite="libero_goal", seed_offse
                     length=120 if win else 300,
                     limit=300,
                     start_state_sha1=f"{digest}{task_id}{k}",
+                    goals_met_max=None if half_done is None else 2 if win else int(k in half_done),
+                    goals_total=None if half_done is None else 2,
                 )
             )
     run = {
@@ -69,10 +79,22 @@ def test_compare_table_from_two_result_files(two_runs, tmp_path):
     assert "| DP | 55.0 | 55.0 |" in md and "| DP+trace | 90.0 | 90.0 |" in md
     assert "| libero_goal | 0: task_0 | 30.0 [11, 60] | 80.0 [49, 94] | +50.0 |" in md
     assert "| DP (paper) | 64.3 | 64.3 |" in md  # Avg over the suites shown
+    assert "Goal conditions met" not in md  # these logs do not record goal progress
     saved = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert saved["suites"] == json.loads(json.dumps(result["suites"]))
     png = np.asarray(Image.open(tmp_path / "cmp" / "compare.png"))
     assert png.ndim == 3 and png.shape[0] > 100 and png.std() > 0
+
+
+def test_compare_shows_goal_progress_where_the_logs_record_it(tmp_path):
+    # 10 episodes; DP: 2 successes (2/2 each), 3 failures with one condition met -> (4 + 3) / 20
+    dp = _write_run(tmp_path / "dp", "DP", {0: [1, 1] + [0] * 8}, half_done={2, 3, 4})
+    tr = _write_run(tmp_path / "tr", "DP+trace", {0: [1] * 5 + [0] * 5}, half_done=set(range(10)))
+    result = compare_runs([dp, tr])
+    assert result["tasks"][0]["goal_progress"] == {"DP": 0.35, "DP+trace": 0.75}
+    md = markdown(result)
+    assert "## Goal conditions met" in md and "| libero_goal | 0: task_0 | 35.0 | 75.0 |" in md
+    assert "| 35.0 |" in (dp / "results.md").read_text()
 
 
 def test_compare_flags_runs_on_different_episodes(tmp_path):

@@ -93,6 +93,9 @@ def test_protocol_order_and_init_state_sequence(dp_arm):
     assert [e["env_init_state_id"] for e in eps] == [0, 1, 2]  # what the env itself reported
     assert [e["seed"] for e in eps] == [episode_seed(0, SUITE, TASK, k) for k in range(3)]
     assert all(e["length"] == LIMIT and e["limit"] == LIMIT and not e["success"] for e in eps)
+    # "put the bowl on the plate": one goal condition, not met by moving the empty hand up
+    assert all(e["goals_total"] == 1 and e["goals_met_max"] == 0 for e in eps)
+    assert summary["tasks"][0]["goal_progress"] == 0.0
     assert len(policy.seen) == 3 * 2  # two chunks per 16-step episode
     # The first frame each episode showed the policy is the settled init state k of a fresh env.
     env = LiberoEnv(SUITE, TASK, cameras=("agentview",), resolution=32, render_profile="fast")

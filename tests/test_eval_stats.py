@@ -55,3 +55,14 @@ def test_rate_summary_and_episode_aggregates():
     assert s["planner_queries"] == 4 and s["planner_failures"] == 1 and s["sim_errors"] == 1
     assert s["planner_mean_latency_s"] == pytest.approx(1.0)
     assert s["ci95"] == list(wilson_interval(1, 2))
+
+
+def test_goal_progress_is_the_mean_share_of_goal_conditions_met():
+    eps = [
+        {"success": True, "length": 100, "goals_met_max": 2, "goals_total": 2},
+        {"success": False, "length": 300, "goals_met_max": 1, "goals_total": 2},
+        {"success": False, "length": 300, "goals_met_max": 0, "goals_total": 2},
+    ]
+    assert summarize_episodes(eps)["goal_progress"] == pytest.approx(0.5)
+    # a log written before goal progress was recorded: no figure rather than a wrong one
+    assert summarize_episodes([*eps, {"success": False, "length": 300}])["goal_progress"] is None

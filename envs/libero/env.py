@@ -258,6 +258,7 @@ class LiberoEnv(gym.Env):
                 break
         if observations and "images" not in observations[-1]:
             observations[-1]["images"] = self.render_images()
+        info = {**info, **self.goal_progress()}
         return ChunkResult(observations, rewards, terminated, truncated, info)
 
     def _step(self, action, render: bool):
@@ -379,6 +380,17 @@ class LiberoEnv(gym.Env):
 
     def check_success(self) -> bool:
         return bool(self._env.check_success())
+
+    def goal_conditions(self) -> list[bool]:
+        """Each condition of the task's BDDL goal (a conjunction; success = all hold), evaluated now."""
+        env = self._env.env
+        return [bool(env._eval_predicate(state)) for state in env.parsed_problem["goal_state"]]
+
+    def goal_progress(self) -> dict[str, int]:
+        """How many goal conditions hold now: partial progress on multi-stage tasks, which a
+        success rate near 0 (small training budgets) does not show."""
+        met = self.goal_conditions()
+        return {"goals_met": sum(met), "goals_total": len(met)}
 
     def close(self):
         renderer = getattr(self, "_renderer", None)

@@ -136,9 +136,11 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
     tasks = []
     for key in task_keys:
         row = {"suite": key[0], "task_id": key[1], "task_name": names[key], "arms": {}}
+        row["goal_progress"] = {}
         for label, r in zip(labels, runs, strict=True):
             t = next((t for t in r["summary"]["tasks"] if (t["suite"], t["task_id"]) == key), None)
             row["arms"][label] = None if t is None else rate_summary(t["successes"], t["episodes"])
+            row["goal_progress"][label] = None if t is None else t.get("goal_progress")
         tasks.append(row)
     suites = {}
     for suite in sorted({k[0] for k in task_keys}):
@@ -235,6 +237,22 @@ def markdown(result: dict[str, Any]) -> str:
             + " | ".join(_cell(arms[lb]) for lb in labels)
             + f" | {_delta(arms, labels)} |"
         )
+    if any(v is not None for t in result["tasks"] for v in t.get("goal_progress", {}).values()):
+        lines += [
+            "",
+            "## Goal conditions met (%: per episode the largest share of the BDDL goal's conditions",
+            "that held at once, averaged; partial progress on multi-stage tasks)",
+            "",
+            "| suite | task | " + " | ".join(labels) + " |",
+            "|" + " --- |" * (len(labels) + 2),
+        ]
+        for t in result["tasks"]:
+            cells = [t.get("goal_progress", {}).get(lb) for lb in labels]
+            lines.append(
+                f"| {t['suite']} | {t['task_id']}: {t['task_name']} | "
+                + " | ".join("-" if c is None else f"{100 * c:.1f}" for c in cells)
+                + " |"
+            )
     return "\n".join(lines) + "\n"
 
 

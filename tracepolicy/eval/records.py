@@ -32,6 +32,9 @@ class EpisodeRecord:
     planner_latency_s: float = 0.0
     planner_failure_kinds: dict[str, int] = field(default_factory=dict)
     trace_error_px: float | None = None  # mean point error vs the clean trace (corrupted planners)
+    # Goal conditions (of the BDDL conjunction) holding at once, the most at any chunk end.
+    goals_met_max: int | None = None
+    goals_total: int | None = None
     start_state_sha1: str | None = None  # digest of the sim state at t = 0 (after settling)
     env_init_state_id: int | None = None  # what the env itself reported in info["init_state_id"]
     video: str | None = None

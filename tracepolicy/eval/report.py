@@ -53,19 +53,24 @@ def markdown_table(summary: dict[str, Any]) -> str:
         f"episode limit: {run['settings']['limit']}, seed: {run['settings']['seed']}, "
         f"re-query every: {run['settings']['requery_every'] or 'never'}",
         "",
-        "| suite | task | success % | 95% CI | n | mean length | planner queries | planner failures | sim errors |",
-        "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
+        "Goal conditions %: per episode, the largest share of the task's BDDL goal conditions that "
+        "held at once (checked at every chunk end), averaged over episodes.",
+        "",
+        "| suite | task | success % | 95% CI | goal conditions % | n | mean length | planner queries "
+        "| planner failures | sim errors |",
+        "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for t in summary["tasks"]:
         ml = "-" if t["mean_length"] is None else f"{t['mean_length']:.0f}"
         lines.append(
             f"| {t['suite']} | {t['task_id']}: {t['task_name']} | {_pct(t['success_rate'])} | {_ci(t['ci95'])} "
-            f"| {t['episodes']} | {ml} | {t['planner_queries']} | {t['planner_failures']} | {t['sim_errors']} |"
+            f"| {_pct(t.get('goal_progress'))} | {t['episodes']} | {ml} | {t['planner_queries']} | {t['planner_failures']} | {t['sim_errors']} |"
         )
     for suite, s in summary["suites"].items():
         ml = "-" if s["mean_length"] is None else f"{s['mean_length']:.0f}"
         lines.append(
-            f"| **{suite}** | all | **{_pct(s['success_rate'])}** | {_ci(s['ci95'])} | {s['episodes']} | {ml} "
+            f"| **{suite}** | all | **{_pct(s['success_rate'])}** | {_ci(s['ci95'])} "
+            f"| {_pct(s.get('goal_progress'))} | {s['episodes']} | {ml} "
             f"| {s['planner_queries']} | {s['planner_failures']} | {s['sim_errors']} |"
         )
     return "\n".join(lines) + "\n"

@@ -49,6 +49,7 @@ def summarize_episodes(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
     success_lengths = [e["length"] for e in episodes if e["success"]]
     queries = sum(e.get("planner_queries", 0) for e in episodes)
     latency = sum(e.get("planner_latency_s", 0.0) for e in episodes)
+    with_goals = [e for e in episodes if e.get("goals_total")]
     out = rate_summary(wins, n)
     out.update(
         {
@@ -62,6 +63,13 @@ def summarize_episodes(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
             "sim_errors": sum(1 for e in episodes if e.get("sim_error")),
             "policy_errors": sum(1 for e in episodes if e.get("policy_error")),
             "wall_s": sum(e.get("wall_s", 0.0) for e in episodes),
+            # Mean over episodes of the largest fraction of goal conditions that held at once;
+            # None for logs from before it was recorded.
+            "goal_progress": (
+                sum(e["goals_met_max"] / e["goals_total"] for e in with_goals) / len(with_goals)
+                if with_goals and len(with_goals) == n
+                else None
+            ),
         }
     )
     return out
