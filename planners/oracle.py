@@ -9,15 +9,23 @@ so the oracle is the upper bound for a policy trained on those labels.
 
 The live state comes from `context.env` (a `LiberoEnv`) or, for envs in other processes, from
 `context.sim_state` (a flattened state) with `context.suite/task_id/init_state_id`.
+
+A query simulates up to `max_steps` expert steps (seconds on a CPU), and a re-queried evaluation asks
+one per env every K steps, so with `workers=N` a batch of queries runs in N processes, each with its
+own shadow env. Every query is a function of (init state, live state, step) alone, so the traces are
+the same whichever process plans them.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 import zlib
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
-from tracepolicy.planners.base import PlanContext, Planner, Trace, check_image
+from tracepolicy.planners.base import PlanContext, Planner, PlanRequest, Trace, check_image
 
 from tracepolicy.data import labels
 from tracepolicy.data.generate import GENERATOR_VERSION
@@ -27,14 +35,20 @@ class OraclePlanner(Planner):
     name = "oracle"
     needs_env = True  # the harness hands it the live env (or the live state) in PlanContext
 
-    def __init__(self, max_steps: int = 300, seed: int = 0, render_profile: str = "fast"):
+    def __init__(
+        self, max_steps: int = 300, seed: int = 0, render_profile: str = "fast", workers: int = 1
+    ):
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
         self.max_steps = int(max_steps)
         self.seed = int(seed)
         self.render_profile = render_profile
+        self.workers = int(workers)  # not in settings(): it changes the speed, not the traces
         self._shadow = None  # LiberoEnv of the last task planned, reused across queries
         self._shadow_key = None
+        self._pool: ProcessPoolExecutor | None = None
 
     def settings(self) -> dict:
         return {
@@ -142,7 +156,50 @@ class OraclePlanner(Planner):
             },
         )
 
+    def plan_batch(self, requests: Sequence[PlanRequest]) -> list[Trace]:
+        requests = list(requests)
+        if self.workers <= 1 or len(requests) <= 1:
+            return super().plan_batch(requests)
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("spawn"),  # MuJoCo/GL state must not fork
+                initializer=_start_worker,
+                initargs=(self.max_steps, self.seed, self.render_profile),
+            )
+        futures = []
+        for r in requests:
+            try:  # a live env cannot cross processes: send its flat state instead
+                suite, task_id, init_id, state = self._live(r.context)
+            except ValueError as exc:
+                futures.append(Trace.failed("error", error=f"{type(exc).__name__}: {exc}"))
+                continue
+            ctx = PlanContext(
+                suite=suite,
+                task_id=task_id,
+                init_state_id=init_id,
+                step=r.context.step,
+                sim_state=state,
+            )
+            futures.append(self._pool.submit(_plan_in_worker, r.image, r.instruction, ctx))
+        return [f if isinstance(f, Trace) else f.result() for f in futures]
+
     def close(self) -> None:
         if self._shadow is not None:
             self._shadow.close()
         self._shadow, self._shadow_key = None, None
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+
+_WORKER_PLANNER: OraclePlanner | None = None  # one per worker process, with its own shadow env
+
+
+def _start_worker(max_steps: int, seed: int, render_profile: str) -> None:
+    global _WORKER_PLANNER
+    _WORKER_PLANNER = OraclePlanner(max_steps=max_steps, seed=seed, render_profile=render_profile)
+
+
+def _plan_in_worker(image: np.ndarray, instruction: str, context: PlanContext) -> Trace:
+    return _WORKER_PLANNER.safe_plan(image, instruction, context)

@@ -49,7 +49,10 @@ def make_planner(
     if isinstance(cfg, str):
         node = planner_config(cfg, **overrides)
     else:
-        node = OmegaConf.create(dict(cfg) if not isinstance(cfg, DictConfig) else cfg)
+        # A node of a larger config resolves its interpolations (the oracle's `${num_envs}`)
+        # against that config before it is detached from it.
+        plain = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
+        node = OmegaConf.create(dict(plain))
         if "_target_" not in node:
             raise ValueError(
                 f"planner config needs a `_target_` naming the Planner class, got keys {list(node)}"

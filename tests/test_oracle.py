@@ -65,6 +65,34 @@ def test_oracle_without_env_is_a_counted_error_not_a_crash(live):
     assert not trace.valid and trace.failure == "error" and "oracle needs" in trace.meta["error"]
 
 
+def test_worker_processes_plan_the_same_traces_as_one_process(live):
+    from tracepolicy.planners.base import PlanRequest
+    from tracepolicy.planners.oracle import OraclePlanner
+
+    env, obs, planner, trace = live
+    image, text = obs["images"]["agentview"], obs["instruction"]
+    flat = PlanContext(
+        suite=SUITE, task_id=TASK_ID, init_state_id=1, sim_state=env.get_sim_state(), step=15
+    )
+    requests = [
+        PlanRequest(image, text, PlanContext(env=env)),  # the live env: sent as its flat state
+        PlanRequest(image, text, flat),
+        PlanRequest(image, text, None),  # no live state at all
+    ]
+    pool = OraclePlanner(max_steps=250, workers=2)
+    assert pool.identity() == planner.identity()  # same traces, so the same cache entries
+    try:
+        first, second, broken = pool.plan_batch(requests)
+        again = pool.plan_batch(requests[:2])  # the worker processes are kept between batches
+    finally:
+        pool.close()
+    np.testing.assert_allclose(first.points, trace.points, atol=1e-6)
+    np.testing.assert_allclose(second.points, planner.plan(image, text, flat).points, atol=1e-6)
+    np.testing.assert_allclose(again[1].points, second.points, atol=1e-6)
+    assert first.meta["stage"] == trace.meta["stage"]
+    assert not broken.valid and broken.failure == "error" and "oracle needs" in broken.meta["error"]
+
+
 def _expert_demo(env, init_state_id, seed=3, max_steps=300):
     """A real scripted-expert episode in the live env, in the official layout with our stages."""
     from tracepolicy.data.experts import ScriptedExpert

@@ -78,3 +78,16 @@ def test_a_different_vlm_is_a_short_subclass():
     assert trace.valid and not trace.repaired
     np.testing.assert_allclose(trace.points[:, 0], np.arange(1, 9) / 10, atol=1e-6)
     assert server.requests[0]["prompt"].startswith("Point the path for: stack the blocks")
+
+
+def test_the_oracle_plans_with_one_worker_process_per_eval_env():
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    with initialize_config_dir(config_dir=str(configs), version_base="1.3"):
+        cfg = compose(config_name="eval", overrides=["planner=oracle", "num_envs=3"])
+    oracle = make_planner(cfg.planner, cache=False)
+    assert oracle.workers == 3
+    assert make_planner("oracle", cache=False).workers == 1  # outside an eval config: one process
