@@ -23,6 +23,7 @@ import time
 import zlib
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 from tracepolicy.planners.base import PlanContext, Planner, PlanRequest, Trace, check_image
@@ -182,7 +183,12 @@ class OraclePlanner(Planner):
                 sim_state=state,
             )
             futures.append(self._pool.submit(_plan_in_worker, r.image, r.instruction, ctx))
-        return [f if isinstance(f, Trace) else f.result() for f in futures]
+        try:
+            return [f if isinstance(f, Trace) else f.result() for f in futures]
+        except BrokenProcessPool:  # a worker died (e.g. MuJoCo crashed): start afresh next batch
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+            raise
 
     def close(self) -> None:
         if self._shadow is not None:
