@@ -240,8 +240,10 @@ def markdown(result: dict[str, Any]) -> str:
     if any(v is not None for t in result["tasks"] for v in t.get("goal_progress", {}).values()):
         lines += [
             "",
-            "## Goal conditions met (%: per episode the largest share of the BDDL goal's conditions",
-            "that held at once, averaged; partial progress on multi-stage tasks)",
+            "## Goal conditions met (%)",
+            "",
+            "Per episode, the largest share of the task's BDDL goal conditions that held at once "
+            "(checked at every chunk end), averaged over episodes: partial progress on multi-stage tasks.",
             "",
             "| suite | task | " + " | ".join(labels) + " |",
             "|" + " --- |" * (len(labels) + 2),
