@@ -135,8 +135,13 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
     }
     tasks = []
     for key in task_keys:
-        row = {"suite": key[0], "task_id": key[1], "task_name": names[key], "arms": {}}
-        row["goal_progress"] = {}
+        row = {
+            "suite": key[0],
+            "task_id": key[1],
+            "task_name": names[key],
+            "arms": {},
+            "goal_progress": {},
+        }
         for label, r in zip(labels, runs, strict=True):
             t = next((t for t in r["summary"]["tasks"] if (t["suite"], t["task_id"]) == key), None)
             row["arms"][label] = None if t is None else rate_summary(t["successes"], t["episodes"])
@@ -237,7 +242,7 @@ def markdown(result: dict[str, Any]) -> str:
             + " | ".join(_cell(arms[lb]) for lb in labels)
             + f" | {_delta(arms, labels)} |"
         )
-    if any(v is not None for t in result["tasks"] for v in t.get("goal_progress", {}).values()):
+    if any(v is not None for t in result["tasks"] for v in t["goal_progress"].values()):
         lines += [
             "",
             "## Goal conditions met (%)",
@@ -249,7 +254,7 @@ def markdown(result: dict[str, Any]) -> str:
             "|" + " --- |" * (len(labels) + 2),
         ]
         for t in result["tasks"]:
-            cells = [t.get("goal_progress", {}).get(lb) for lb in labels]
+            cells = [t["goal_progress"][lb] for lb in labels]
             lines.append(
                 f"| {t['suite']} | {t['task_id']}: {t['task_name']} | "
                 + " | ".join("-" if c is None else f"{100 * c:.1f}" for c in cells)

@@ -291,7 +291,9 @@ class TaskRunner:
         outcome: list[dict[str, Any]] = [
             {"success": False, "length": s.limit, "sim_error": None} for _ in idx
         ]
-        goals: list[tuple[int, int] | None] = [None] * b  # (most conditions met at once, total)
+        # The most goal conditions that held at once (at a chunk end), and how many there are.
+        goals_best: list[int | None] = [None] * b
+        goals_total: list[int | None] = [None] * b
         t = 0
         self._query(
             envs, trackers, last_frame, [i for i in idx if active[i]], init_ids, t, instruction
@@ -331,11 +333,8 @@ class TaskRunner:
                     if res.frames:
                         last_frame[i] = res.frames[-1]
                     if "goals_met" in res.info:
-                        met = int(res.info["goals_met"])
-                        goals[i] = (
-                            max(met, goals[i][0] if goals[i] else 0),
-                            res.info["goals_total"],
-                        )
+                        goals_best[i] = max(goals_best[i] or 0, int(res.info["goals_met"]))
+                        goals_total[i] = int(res.info["goals_total"])
                     if res.done:
                         active[i] = False
                         outcome[i] = {
@@ -372,8 +371,8 @@ class TaskRunner:
                     planner_latency_s=st.latency_sum_s,
                     planner_failure_kinds={kk: v for kk, v in st.failures.items() if v},
                     trace_error_px=_mean_trace_error(trackers[i]),
-                    goals_met_max=None if goals[i] is None else goals[i][0],
-                    goals_total=None if goals[i] is None else int(goals[i][1]),
+                    goals_met_max=goals_best[i],
+                    goals_total=goals_total[i],
                     start_state_sha1=digests[i],
                     env_init_state_id=None if env_ids[i] is None else int(env_ids[i]),
                     video=None if video_path is None else str(video_path.relative_to(self.out_dir)),
