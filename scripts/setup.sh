@@ -12,6 +12,11 @@ fi
 if [ ! -x .venv/bin/python ]; then "$PY" -m venv .venv; fi
 stamp=.venv/.tracepolicy-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  # The stack (torch's CUDA build and its nvidia wheels) takes ~8 GB in .venv; say so before pip runs out of room.
+  free_gb=$(df -Pk . | awk 'NR == 2 {print int($4 / 1048576)}')
+  if [ "$free_gb" -lt 10 ]; then
+    echo "setup: only ${free_gb} GB free on $(df -P . | awk 'NR == 2 {print $6}'); installing needs ~8 GB (~10 with pip's temporary files)" >&2
+  fi
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e '.[dev]'
   touch "$stamp"
