@@ -45,6 +45,11 @@ class CameraModel:
         """(3, 4) matrix P with pixel ~ P @ [X, Y, Z, 1]."""
         return self.K @ self.world_to_camera[:3, :]
 
+    @property
+    def normalized_projection_matrix(self) -> np.ndarray:
+        """(3, 4) matrix P with normalised image xy ~ P @ [X, Y, Z, 1] (independent of resolution)."""
+        return np.diag([1.0 / self.width, 1.0 / self.height, 1.0]) @ self.projection_matrix
+
     def project(self, points_world: np.ndarray) -> Projection:
         pts = np.asarray(points_world, dtype=np.float64)
         single = pts.ndim == 1

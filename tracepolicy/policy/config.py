@@ -12,7 +12,10 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 TRACE_MODES = ("none", "tokens", "raster", "overlay")
+TRACE_FRAMES = ("image", "gripper")
 LANGUAGE_MODES = ("learned", "sentence", "none")
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
 PREDICTION_TYPES = ("epsilon", "sample")
@@ -89,6 +92,29 @@ class PolicyConfig:
     trace_raster_channels: int = 1  # 1: time code only; 2: coverage + time code
     trace_raster_width: float = 1.5  # line width in policy-resolution pixels
     trace_overlay_alpha: float = 1.0
+    # "image": the tokens see the 8 normalised points. "gripper": each point also relative to the
+    # gripper's image position at every observation step (the state's end-effector position projected
+    # with the scene's fixed trace camera, `scene_projections`), the frame the actions live in.
+    trace_frame: str = "image"
+    # instruction -> the trace camera's (3, 4) normalised projection in that task's scene; filled from
+    # the data at training time (tracepolicy.data.scene_camera) and saved with the checkpoint.
+    scene_projections: dict[str, Any] = field(default_factory=dict)
+    # Late fusion: the raw trace numbers (gripper-relative in the gripper frame) also drive the FiLM of
+    # the UNet's last blocks directly, past the encoder MLP (ATM concatenates its raw tracks likewise).
+    trace_late_fusion: bool = False
+    # Local condition: the same numbers at every action step of the horizon, through a small conv
+    # encoder added to the UNet's first and last feature maps (Diffusion Policy's local_cond path).
+    trace_local_cond: bool = False
+    # Auxiliary loss: predict the 8 trace points from the observation features (images, state,
+    # instruction; never the trace itself) with this weight, so the encoder learns where the traced
+    # object is. 0 disables the head.
+    trace_aux_weight: float = 0.0
+    # Training only: the probability that a sample's trace is replaced by the learned "no trace" input
+    # (the instruction is kept), which teaches the unconditional model that guidance needs.
+    trace_dropout: float = 0.0
+    # Sampling: classifier-free guidance on the trace, eps = eps_no_trace + w (eps_trace - eps_no_trace);
+    # 1.0 is plain conditional sampling (no second UNet pass).
+    trace_guidance: float = 1.0
 
     # Language conditioning.
     language: str = "learned"
@@ -123,6 +149,38 @@ class PolicyConfig:
             fail("cameras", self.cameras, "a non-empty list of distinct camera names")
         if self.trace_mode not in TRACE_MODES:
             fail("trace_mode", self.trace_mode, f"one of {TRACE_MODES}")
+        if self.trace_frame not in TRACE_FRAMES:
+            fail("trace_frame", self.trace_frame, f"one of {TRACE_FRAMES}")
+        self.scene_projections = {
+            str(k): [[float(x) for x in row] for row in v]
+            for k, v in dict(self.scene_projections).items()
+        }
+        for k, v in self.scene_projections.items():
+            if np.asarray(v).shape != (3, 4):
+                fail(f"scene_projections[{k!r}]", v, "a (3, 4) projection matrix")
+        reads_numbers = (
+            self.trace_mode == "tokens" or self.trace_late_fusion or self.trace_local_cond
+        )
+        if self.trace_frame == "gripper" and not reads_numbers:
+            fail(
+                "trace_frame",
+                self.trace_frame,
+                "'image' unless the points are read as numbers (trace_mode='tokens', "
+                "trace_late_fusion or trace_local_cond)",
+            )
+        for key in ("trace_late_fusion", "trace_local_cond"):
+            if getattr(self, key) and self.trace_mode == "none":
+                fail(key, True, "False when trace_mode='none'")
+        if not 0.0 <= self.trace_dropout < 1.0:
+            fail("trace_dropout", self.trace_dropout, "a probability in [0, 1)")
+        if self.trace_dropout > 0 and self.trace_mode == "none":
+            fail("trace_dropout", self.trace_dropout, "0 when trace_mode='none'")
+        if self.trace_guidance < 0:
+            fail("trace_guidance", self.trace_guidance, "a weight >= 0 (1.0: no guidance)")
+        if self.trace_guidance != 1.0 and self.trace_mode == "none":
+            fail("trace_guidance", self.trace_guidance, "1.0 when trace_mode='none'")
+        if self.trace_aux_weight < 0:
+            fail("trace_aux_weight", self.trace_aux_weight, "a weight >= 0")
         if self.trace_mode in ("raster", "overlay") and self.trace_camera not in self.cameras:
             fail("trace_camera", self.trace_camera, f"one of cameras {self.cameras}")
         if self.language not in LANGUAGE_MODES:
@@ -190,6 +248,16 @@ class PolicyConfig:
         for _ in self.encoder_widths[1:]:
             side = (side - 1) // 2 + 1
         return side
+
+    @property
+    def uses_gripper_frame(self) -> bool:
+        return self.trace_mode != "none" and self.trace_frame == "gripper"
+
+    @property
+    def trace_number_dim(self) -> int:
+        """Length of the raw trace vector (late fusion, local condition): the points in the trace
+        frame of the newest observation, plus the validity flag."""
+        return self.trace_points * 2 + 1
 
     def camera_channels(self, camera: str) -> int:
         """Input channels of a camera's encoder (raster mode adds channels to the trace camera)."""

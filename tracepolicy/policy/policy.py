@@ -25,10 +25,13 @@ from tracepolicy.policy.normalizer import MinMaxNormalizer
 from tracepolicy.policy.trace_conditioning import (
     TraceTokenEncoder,
     draw_trace_maps,
+    gripper_image_xy,
     normalised_to_crop_pixels,
     overlay_rgb,
+    point_features,
     raster_channels,
     resize_images,
+    trace_numbers,
 )
 from tracepolicy.policy.unet import ConditionalUnet1d
 
@@ -58,10 +61,17 @@ class TracePolicy(nn.Module):
                 for cam in cfg.cameras
             }
         )
+        point_inputs = 2 + (2 * cfg.n_obs_steps if cfg.uses_gripper_frame else 0)
         self.trace_tokens = (
-            TraceTokenEncoder(cfg.trace_points, cfg.condition_dim)
+            TraceTokenEncoder(cfg.trace_points, cfg.condition_dim, point_inputs)
             if cfg.trace_mode == "tokens"
             else None
+        )
+        # The scenes' trace-camera projections, looked up by instruction (gripper frame only).
+        self._projection_rows = {k: i for i, k in enumerate(cfg.scene_projections)}
+        projections = torch.tensor(list(cfg.scene_projections.values()), dtype=torch.float32)
+        self.register_buffer(
+            "scene_projection_table", projections.reshape(-1, 3, 4), persistent=False
         )
         self.language = InstructionEncoder(
             cfg.language,
@@ -86,6 +96,19 @@ class TracePolicy(nn.Module):
             cfg.n_groups,
             cfg.diffusion_step_embed_dim,
             cfg.film_scale,
+            late_cond_dim=cfg.trace_number_dim if cfg.trace_late_fusion else 0,
+            # + one channel with the step's position in the horizon
+            local_cond_dim=cfg.trace_number_dim + 1 if cfg.trace_local_cond else 0,
+        )
+        # Auxiliary trace prediction from what the policy sees without the trace.
+        self.trace_head = (
+            nn.Sequential(
+                nn.Linear(cfg.n_obs_steps * per_step + self.language.dim, 256),
+                nn.Mish(),
+                nn.Linear(256, cfg.trace_points * 2),
+            )
+            if cfg.trace_aux_weight > 0
+            else None
         )
         scheduler_kwargs = dict(
             num_train_timesteps=cfg.num_train_timesteps,
@@ -111,7 +134,13 @@ class TracePolicy(nn.Module):
     def device(self) -> torch.device:
         return next(self.parameters()).device
 
-    def _camera_input(self, cam: str, batch: Mapping[str, Any], random_crop: bool) -> Tensor:
+    def _camera_input(
+        self,
+        cam: str,
+        batch: Mapping[str, Any],
+        random_crop: bool,
+        trace: tuple[Tensor, Tensor] | None = None,
+    ) -> Tensor:
         """uint8 (B, S, H, W, 3) -> resized, cropped, trace-drawn float (B*S, C, crop, crop)."""
         cfg = self.cfg
         key = f"images.{cam}"
@@ -137,7 +166,7 @@ class TracePolicy(nn.Module):
         x = x.permute(0, 3, 1, 2).float() / 255.0
 
         if cam == cfg.trace_camera and cfg.trace_mode in ("raster", "overlay"):
-            points, valid = self._trace(batch, b)
+            points, valid = trace if trace is not None else self._trace(batch, b)
             points = points.repeat_interleave(s, 0)
             pixels = normalised_to_crop_pixels(points, size, offsets.flip(1))
             coverage, fraction = draw_trace_maps(
@@ -167,7 +196,25 @@ class TracePolicy(nn.Module):
         points = torch.where(valid[:, None, None], points, torch.zeros_like(points))
         return torch.nan_to_num(points), valid
 
-    def global_condition(self, batch: Mapping[str, Any], random_crop: bool = False) -> Tensor:
+    def _gripper_xy(self, batch: Mapping[str, Any], state: Tensor) -> Tensor:
+        """The gripper's normalised image position at every observation step, (B, S, 2)."""
+        rows = []
+        for instruction in batch["instruction"]:
+            if instruction not in self._projection_rows:
+                raise KeyError(
+                    f"trace_frame='gripper': no scene projection for instruction {instruction!r}; "
+                    f"the policy knows {sorted(self._projection_rows)}"
+                )
+            rows.append(self._projection_rows[instruction])
+        projection = self.scene_projection_table[torch.tensor(rows, device=state.device)]
+        return gripper_image_xy(state[..., :3], projection)
+
+    def conditions(
+        self, batch: Mapping[str, Any], random_crop: bool = False, drop_trace: Tensor | None = None
+    ) -> dict[str, Tensor | None]:
+        """Everything the UNet is conditioned on: `global` (B, D), `late` (B, L) or None, `local`
+        (B, horizon, L + 1) or None, and `observation` (the part without the trace, for the
+        auxiliary head). `drop_trace` (B bools) replaces those samples' traces by "no trace"."""
         cfg = self.cfg
         state = _tensor(batch, "state", self.device).float()
         if state.ndim != 3 or state.shape[1:] != (cfg.n_obs_steps, cfg.state_dim):
@@ -175,34 +222,72 @@ class TracePolicy(nn.Module):
                 f"batch['state']: expected (B, {cfg.n_obs_steps}, {cfg.state_dim}), got {tuple(state.shape)}"
             )
         b = state.shape[0]
+        trace = None
+        if cfg.trace_mode != "none":
+            points, valid = self._trace(batch, b)
+            if drop_trace is not None:
+                valid = valid & ~drop_trace
+            trace = (points, valid)
         per_step = [self.normalizer.normalize("state", state)]
         for cam, encoder in self.encoders.items():
-            images = self._camera_input(cam, batch, random_crop)
+            images = self._camera_input(cam, batch, random_crop, trace)
             features = self._inference_module(f"encoder.{cam}", encoder, images)(images)
             per_step.append(features.reshape(b, cfg.n_obs_steps, -1))
-        parts = [torch.cat(per_step, dim=-1).flatten(1)]
-        if self.trace_tokens is not None:
-            parts.append(self.trace_tokens(*self._trace(batch, b)))
+        observation = [torch.cat(per_step, dim=-1).flatten(1)]
         if self.language.mode != "none":
-            if "instruction" not in batch:
-                raise KeyError("batch['instruction']: missing (a list of B instruction strings)")
-            language = self.language(list(batch["instruction"]), self.device)
-            if self.no_instruction is not None:
-                # batch["drop_instruction"] (B bools) asks for the trace alone (diagnostics).
-                dropped = batch.get("drop_instruction")
-                if dropped is not None:
-                    dropped = torch.as_tensor(dropped, device=language.device).bool().reshape(b)
-                elif self.training:
-                    dropped = torch.rand(b, device=language.device) < cfg.language_dropout
-                if dropped is not None:
-                    language = torch.where(dropped[:, None], self.no_instruction, language)
-            parts.append(language)
-        return torch.cat(parts, dim=-1)
+            observation.append(self._language(batch, b))
+        parts = list(observation)
+        late = local = None
+        if trace is not None:
+            points, valid = trace
+            gripper = self._gripper_xy(batch, state) if cfg.uses_gripper_frame else None
+            if self.trace_tokens is not None:
+                parts.insert(1, self.trace_tokens(point_features(points, gripper), valid))
+            numbers = trace_numbers(points, valid, gripper)
+            if cfg.trace_late_fusion:
+                late = numbers
+            if cfg.trace_local_cond:
+                phase = torch.linspace(0.0, 1.0, cfg.horizon, device=numbers.device)
+                local = torch.cat(
+                    [numbers[:, None].expand(-1, cfg.horizon, -1), phase.expand(b, -1)[..., None]],
+                    dim=-1,
+                )
+        return {
+            "global": torch.cat(parts, dim=-1),
+            "late": late,
+            "local": local,
+            "observation": torch.cat(observation, dim=-1),
+        }
+
+    def global_condition(self, batch: Mapping[str, Any], random_crop: bool = False) -> Tensor:
+        return self.conditions(batch, random_crop)["global"]
+
+    def _language(self, batch: Mapping[str, Any], b: int) -> Tensor:
+        cfg = self.cfg
+        if "instruction" not in batch:
+            raise KeyError("batch['instruction']: missing (a list of B instruction strings)")
+        language = self.language(list(batch["instruction"]), self.device)
+        if self.no_instruction is not None:
+            # batch["drop_instruction"] (B bools) asks for the trace alone (diagnostics).
+            dropped = batch.get("drop_instruction")
+            if dropped is not None:
+                dropped = torch.as_tensor(dropped, device=language.device).bool().reshape(b)
+            elif self.training:
+                dropped = torch.rand(b, device=language.device) < cfg.language_dropout
+            if dropped is not None:
+                language = torch.where(dropped[:, None], self.no_instruction, language)
+        return language
 
     # ----- training -----
     def compute_loss(self, batch: Mapping[str, Any]) -> Tensor:
         cfg = self.cfg
-        cond = self.global_condition(batch, random_crop=self.training and cfg.crop_ratio < 1.0)
+        b = len(batch["instruction"])
+        drop_trace = None
+        if self.training and cfg.trace_dropout > 0:
+            drop_trace = torch.rand(b, device=self.device) < cfg.trace_dropout
+        cond = self.conditions(
+            batch, random_crop=self.training and cfg.crop_ratio < 1.0, drop_trace=drop_trace
+        )
         action = _tensor(batch, "action", self.device).float()
         if action.shape[1:] != (cfg.horizon, cfg.action_dim):
             raise ValueError(
@@ -212,13 +297,28 @@ class TracePolicy(nn.Module):
         noise = torch.randn_like(target_action)
         steps = torch.randint(0, cfg.num_train_timesteps, (action.shape[0],), device=action.device)
         noisy = self.train_scheduler.add_noise(target_action, noise, steps)
-        prediction = self.unet(noisy, steps, global_cond=cond)
+        local = self.unet.local_features(cond["local"]) if cond["local"] is not None else None
+        prediction = self.unet(
+            noisy, steps, global_cond=cond["global"], late_cond=cond["late"], local=local
+        )
         target = noise if cfg.prediction_type == "epsilon" else target_action
         loss = F.mse_loss(prediction, target, reduction="none")
         if cfg.mask_loss_for_padding and "action_is_pad" in batch:
             keep = ~_tensor(batch, "action_is_pad", self.device).bool()
-            return (loss * keep[..., None]).sum() / (keep.sum() * cfg.action_dim).clamp_min(1)
-        return loss.mean()
+            loss = (loss * keep[..., None]).sum() / (keep.sum() * cfg.action_dim).clamp_min(1)
+        else:
+            loss = loss.mean()
+        if self.trace_head is not None:
+            loss = loss + cfg.trace_aux_weight * self.trace_prediction_loss(batch, cond)
+        return loss
+
+    def trace_prediction_loss(self, batch: Mapping[str, Any], cond: dict) -> Tensor:
+        """MSE of the auxiliary head's 8 points (normalised xy) against the samples' valid traces."""
+        points, valid = self._trace(batch, len(batch["instruction"]))
+        predicted = self.trace_head(cond["observation"]).reshape(points.shape)
+        error = (predicted - points).square().mean(dim=(1, 2))
+        weight = valid.to(error.dtype)
+        return (error * weight).sum() / weight.sum().clamp_min(1.0)
 
     # ----- inference -----
     @torch.inference_mode()
@@ -227,18 +327,40 @@ class TracePolicy(nn.Module):
     ) -> Tensor:
         """-> (B, n_action_steps, action_dim) in env units (DDIM, centre crop)."""
         cfg = self.cfg
-        global_film = self.unet.global_film(self.global_condition(obs_batch, random_crop=False))
-        b = global_film.shape[0]
+        b = len(obs_batch["instruction"])
+        guided = cfg.trace_guidance != 1.0
+        cond = self.conditions(obs_batch, random_crop=False)
+        global_film = self.unet.global_film(cond["global"], cond["late"])
+        local = self.unet.local_features(cond["local"]) if cond["local"] is not None else None
+        if guided:  # the same observation without its trace, in the second half of the batch
+            no_trace = torch.ones(b, dtype=torch.bool, device=self.device)
+            uncond = self.conditions(obs_batch, random_crop=False, drop_trace=no_trace)
+            global_film = torch.cat(
+                [global_film, self.unet.global_film(uncond["global"], uncond["late"])]
+            )
+            if local is not None:
+                local = torch.cat([local, self.unet.local_features(uncond["local"])])
+        if local is None:  # the traced denoiser takes a tensor: an empty one stands for "none"
+            local = torch.zeros(global_film.shape[0], 0, device=self.device)
         sample = torch.randn(
             (b, cfg.horizon, cfg.action_dim), generator=generator, device=self.device
         )
         scheduler = self.sample_scheduler
         scheduler.set_timesteps(cfg.num_inference_steps, device=self.device)
-        denoise = self._inference_module(
-            "unet", _Denoiser(self.unet), sample, scheduler.timesteps[0].expand(b), global_film
+        n = global_film.shape[0]
+        denoiser = _Denoiser(self.unet, self.unet.local_encoders is not None)
+        example = (
+            sample.repeat(n // b, 1, 1),
+            scheduler.timesteps[0].expand(n),
+            global_film,
+            local,
         )
+        denoise = self._inference_module("unet", denoiser, *example)
         for t in scheduler.timesteps:
-            prediction = denoise(sample, t.expand(b), global_film)
+            prediction = denoise(sample.repeat(n // b, 1, 1), t.expand(n), global_film, local)
+            if guided:
+                with_trace, without = prediction[:b], prediction[b:]
+                prediction = without + cfg.trace_guidance * (with_trace - without)
             sample = scheduler.step(prediction, t, sample, generator=generator).prev_sample
         self.inference_count += 1
         start = cfg.n_obs_steps - 1
@@ -302,12 +424,15 @@ class TracePolicy(nn.Module):
 class _Denoiser(nn.Module):
     """The UNet's sampling call with positional arguments (what torch.jit.trace takes)."""
 
-    def __init__(self, unet: ConditionalUnet1d):
+    def __init__(self, unet: ConditionalUnet1d, has_local: bool):
         super().__init__()
         self.unet = unet
+        self.has_local = has_local
 
-    def forward(self, sample: Tensor, steps: Tensor, global_film: Tensor) -> Tensor:
-        return self.unet(sample, steps, global_film=global_film)
+    def forward(self, sample: Tensor, steps: Tensor, global_film: Tensor, local: Tensor) -> Tensor:
+        return self.unet(
+            sample, steps, global_film=global_film, local=local if self.has_local else None
+        )
 
 
 def _tensor(batch: Mapping[str, Any], key: str, device: torch.device) -> Tensor:

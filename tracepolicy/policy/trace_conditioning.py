@@ -69,23 +69,58 @@ def overlay_rgb(rgb: Tensor, coverage: Tensor, fraction: Tensor, alpha: float) -
 
 
 class TraceTokenEncoder(nn.Module):
-    """8 normalised points + index embeddings -> per-token MLP -> flattened -> (B, dim).
+    """Per-point features + index embeddings -> per-token MLP -> flattened -> (B, dim).
 
-    A missing trace (`valid` false) is replaced by a learned "no trace" embedding.
+    The features of a point are its normalised xy mapped to [-1, 1] (`point_features`), and in the
+    gripper frame also its offset from the gripper at each observation step. A missing trace
+    (`valid` false) is replaced by a learned "no trace" embedding.
     """
 
-    def __init__(self, n_points: int, dim: int):
+    def __init__(self, n_points: int, dim: int, in_features: int = 2):
         super().__init__()
-        self.point_proj = nn.Linear(2, dim)
+        self.point_proj = nn.Linear(in_features, dim)
         self.index_embedding = nn.Parameter(torch.randn(n_points, dim) * 0.02)
         self.token_mlp = nn.Sequential(nn.Mish(), nn.Linear(dim, dim), nn.Mish())
         self.pool = nn.Linear(n_points * dim, dim)
         self.no_trace = nn.Parameter(torch.zeros(dim))
 
-    def forward(self, points: Tensor, valid: Tensor) -> Tensor:
-        tokens = self.point_proj(points * 2.0 - 1.0) + self.index_embedding
+    def forward(self, features: Tensor, valid: Tensor) -> Tensor:
+        tokens = self.point_proj(features) + self.index_embedding
         pooled = self.pool(self.token_mlp(tokens).flatten(1))
         return torch.where(valid[:, None], pooled, self.no_trace.expand_as(pooled))
+
+
+# Gripper-relative offsets are scaled so that a typical reach (~0.25 of the image) is ~1.
+RELATIVE_SCALE = 4.0
+
+
+def gripper_image_xy(ee_pos: Tensor, projection: Tensor) -> Tensor:
+    """ee_pos (B, S, 3) world, projection (B, 3, 4) normalised -> (B, S, 2) normalised upright xy."""
+    homogeneous = torch.cat([ee_pos, torch.ones_like(ee_pos[..., :1])], dim=-1)
+    uvw = torch.einsum("bij,bsj->bsi", projection, homogeneous)
+    return uvw[..., :2] / uvw[..., 2:3].clamp_min(1e-6)
+
+
+def point_features(points: Tensor, gripper_xy: Tensor | None) -> Tensor:
+    """(B, P, 2) normalised points [, (B, S, 2) gripper xy] -> (B, P, 2 [+ 2 S]) token inputs."""
+    features = [points * 2.0 - 1.0]
+    if gripper_xy is not None:
+        offsets = (points[:, None] - gripper_xy[:, :, None]) * RELATIVE_SCALE  # (B, S, P, 2)
+        features.append(offsets.permute(0, 2, 1, 3).flatten(2))
+    return torch.cat(features, dim=-1)
+
+
+def trace_numbers(points: Tensor, valid: Tensor, gripper_xy: Tensor | None) -> Tensor:
+    """The raw trace vector of late fusion / local conditioning: (B, 2 P + 1).
+
+    The points in [-1, 1] (image frame) or their offsets from the newest gripper position (gripper
+    frame), then the validity flag; zeros for a missing trace."""
+    if gripper_xy is None:
+        numbers = points * 2.0 - 1.0
+    else:
+        numbers = (points - gripper_xy[:, -1:]) * RELATIVE_SCALE
+    flag = valid.to(points.dtype)[:, None]
+    return torch.cat([numbers.flatten(1) * flag, flag], dim=1)
 
 
 def normalised_to_crop_pixels(points: Tensor, image_size: int, offsets_xy: Tensor) -> Tensor:

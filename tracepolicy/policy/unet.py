@@ -107,7 +107,12 @@ class ConditionalUnet1d(nn.Module):
         n_groups: int = 8,
         step_embed_dim: int = 128,
         film_scale: bool = True,
+        late_cond_dim: int = 0,
+        local_cond_dim: int = 0,
     ):
+        """late_cond_dim > 0: a second condition vector that drives only the last blocks' FiLM
+        (late fusion). local_cond_dim > 0: a per-step condition (B, T, local_cond_dim), encoded by
+        two conv stacks and added to the first down block's and the last up block's feature maps."""
         super().__init__()
         self.step_encoder = nn.Sequential(
             SinusoidalStepEmbedding(step_embed_dim),
@@ -140,10 +145,41 @@ class ConditionalUnet1d(nn.Module):
         # The FiLM maps of all blocks, split into their step part and their observation part.
         self.film_from_step = nn.Linear(step_embed_dim, sum(self.film_widths))
         self.film_from_obs = nn.Linear(global_cond_dim, sum(self.film_widths), bias=False)
+        # Late fusion reads the last two FiLM blocks (the last up stage, or the mid blocks when the
+        # UNet has a single level): their slice of the FiLM vector gets a direct linear term.
+        self.late_width = sum(self.film_widths[-2:])
+        self.film_from_late = (
+            nn.Linear(late_cond_dim, self.late_width, bias=False) if late_cond_dim else None
+        )
+        self.local_encoders = (
+            nn.ModuleList(
+                nn.Sequential(
+                    ConvGroupNormMish(local_cond_dim, down_dims[0], kernel_size, n_groups),
+                    Conv1d(down_dims[0], down_dims[0], 1),
+                )
+                for _ in range(2)
+            )
+            if local_cond_dim
+            else None
+        )
 
-    def global_film(self, global_cond: Tensor) -> Tensor:
+    def global_film(self, global_cond: Tensor, late_cond: Tensor | None = None) -> Tensor:
         """The observation part of every block's FiLM vector, (B, sum(film_widths))."""
-        return self.film_from_obs(F.mish(global_cond))
+        film = self.film_from_obs(F.mish(global_cond))
+        if self.film_from_late is not None:
+            if late_cond is None:
+                raise ValueError("this UNet was built with late fusion: pass late_cond")
+            late = self.film_from_late(late_cond)
+            film = torch.cat([film[:, : -self.late_width], film[:, -self.late_width :] + late], 1)
+        return film
+
+    def local_features(self, local_cond: Tensor) -> Tensor:
+        """(B, T, local_cond_dim) -> the two (B, down_dims[0], T) maps added inside the UNet,
+        stacked as (B, 2, down_dims[0], T); computed once per sampling run."""
+        if self.local_encoders is None:
+            raise ValueError("this UNet was built without a local condition")
+        x = local_cond.transpose(1, 2)
+        return torch.stack([enc(x) for enc in self.local_encoders], dim=1)
 
     def forward(
         self,
@@ -151,20 +187,28 @@ class ConditionalUnet1d(nn.Module):
         timestep: Tensor,
         global_cond: Tensor | None = None,
         global_film: Tensor | None = None,
+        late_cond: Tensor | None = None,
+        local: Tensor | None = None,
     ) -> Tensor:
         """sample (B, T, action_dim), timestep (B,) -> prediction (B, T, action_dim).
 
-        Pass `global_cond` (B, global_cond_dim) or its precomputed `global_film`.
+        Pass `global_cond` (B, global_cond_dim) (and `late_cond` with late fusion) or their
+        precomputed `global_film`; with a local condition, `local` from `local_features`.
         """
         if global_film is None:
-            global_film = self.global_film(global_cond)
+            global_film = self.global_film(global_cond, late_cond)
         film = global_film + self.film_from_step(F.mish(self.step_encoder(timestep)))
         films = iter(film.split(self.film_widths, dim=1))
+        if (local is None) != (self.local_encoders is None):
+            raise ValueError("pass `local` exactly when the UNet has a local condition")
 
         x = sample.transpose(1, 2)
         skips = []
-        for res1, res2, downsample in self.down:
-            x = res2(res1(x, next(films)), next(films))
+        for i, (res1, res2, downsample) in enumerate(self.down):
+            x = res1(x, next(films))
+            if i == 0 and local is not None:
+                x = x + local[:, 0]
+            x = res2(x, next(films))
             skips.append(x)
             x = downsample(x)
         for res in self.mid:
@@ -172,4 +216,6 @@ class ConditionalUnet1d(nn.Module):
         for res1, res2, upsample in self.up:
             x = torch.cat([x, skips.pop()], dim=1)
             x = upsample(res2(res1(x, next(films)), next(films)))
+        if local is not None:  # the last up stage has upsampled back to the full horizon
+            x = x + local[:, 1]
         return self.final(x).transpose(1, 2)

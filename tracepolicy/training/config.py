@@ -159,10 +159,15 @@ def check_config(cfg: DictConfig) -> None:
     OmegaConf.to_object(cfg.trace)
 
 
-def policy_config(cfg: DictConfig, instructions: list[str]) -> PolicyConfig:
-    """The validated PolicyConfig of a training config, with the dataset's instruction vocabulary."""
+def policy_config(
+    cfg: DictConfig, instructions: list[str], scene_projections: dict | None = None
+) -> PolicyConfig:
+    """The validated PolicyConfig of a training config, with the dataset's instruction vocabulary
+    (and, for the gripper trace frame, the scenes' trace-camera projections)."""
     data = OmegaConf.to_container(cfg.policy, resolve=True)
     data["trace_mode"] = cfg.trace.mode
     if not data.get("instructions"):
         data["instructions"] = list(instructions)
+    if scene_projections and not data.get("scene_projections"):
+        data["scene_projections"] = dict(scene_projections)
     return PolicyConfig.from_dict(data)

@@ -33,7 +33,12 @@ from tracepolicy.training.checkpoint import (
 )
 from tracepolicy.training.config import check_config, episode_limit, policy_config, requery_every
 from tracepolicy.training.dataset import BatchIndexSampler
-from tracepolicy.training.sources import build_dataset, env_metadata, suite_instructions
+from tracepolicy.training.sources import (
+    build_dataset,
+    env_metadata,
+    suite_instructions,
+    suite_scene_projections,
+)
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -178,7 +183,10 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
     # The vocabulary covers every configured task, also one left without demos (allow_short), so the policy
     # can still be evaluated on the whole suite.
     vocabulary = list(dict.fromkeys([*suite_instructions(cfg), *dataset.instructions]))
-    pcfg = policy_config(cfg, vocabulary)
+    projections = None
+    if cfg.trace.mode != "none" and cfg.policy.get("trace_frame", "image") == "gripper":
+        projections = suite_scene_projections(cfg, cfg.policy.trace_camera)
+    pcfg = policy_config(cfg, vocabulary, projections)
     stats = dataset.stats()
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     policy = TracePolicy(pcfg, stats).to(device)

@@ -33,6 +33,19 @@ def suite_instructions(cfg: DictConfig) -> list[str]:
     return [get_task(cfg.suite.name, t).language for t in suite_tasks(cfg)]
 
 
+def suite_scene_projections(cfg: DictConfig, camera: str) -> dict[str, list]:
+    """instruction -> the trace camera's normalised projection in that task's scene (cached)."""
+    from tracepolicy.data.scene_camera import scene_projection
+    from tracepolicy.envs.libero.suites import get_task
+
+    out = {}
+    for t in suite_tasks(cfg):
+        out[get_task(cfg.suite.name, t).language] = scene_projection(
+            cfg.suite.name, t, camera
+        ).tolist()
+    return out
+
+
 def demo_files(cfg: DictConfig) -> list[Path]:
     """The upstream file name of each configured task, under data.root (default: the cache)."""
     from tracepolicy.envs.libero.suites import get_task
@@ -92,7 +105,8 @@ def build_dataset(cfg: DictConfig, rank: int = 0):
     import torch.distributed as dist
 
     aug = TraceAugmentation(**OmegaConf.to_container(cfg.trace.augmentation))
-    need_traces = cfg.trace.mode != "none"
+    # the auxiliary trace head learns from the labels even when the policy is not given a trace
+    need_traces = cfg.trace.mode != "none" or cfg.policy.get("trace_aux_weight", 0) > 0
     common = dict(
         cameras=list(cfg.policy.cameras),
         image_size=cfg.policy.image_size,
