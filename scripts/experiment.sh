@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The DP vs DP+trace experiment (issue 6) in the real LIBERO simulator, at a size set by the environment.
+# The DP vs DP+trace experiment in the real LIBERO simulator, at a size set by the environment.
 # Every step is a public command and resumable: rerunning skips finished demos, continues training from
 # the last checkpoint and skips finished episodes.
 #
@@ -16,7 +16,7 @@
 #      the learned planner
 #   6. the comparison (markdown, JSON, bar chart) in $OUT/compare
 #
-# scripts/main.sh runs this with its short defaults; README "Results" lists the sizes that were run.
+# scripts/main.sh runs this with its short defaults; docs/RESULTS.md lists the sizes that were run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh

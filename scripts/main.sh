@@ -4,6 +4,6 @@
 # move the same bowl to different goals, 10 demos each from init states 10-29, 800 training steps per
 # arm, 5 evaluation episodes per task and arm on init states 0-4). Resumable: rerun to continue.
 # Size knobs (environment): see scripts/experiment.sh. Expect low absolute success rates at this
-# size (README, "Results").
+# size (docs/RESULTS.md, "Main job").
 set -euo pipefail
 exec bash "$(dirname "$0")/experiment.sh" "$@"
