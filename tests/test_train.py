@@ -233,3 +233,26 @@ def test_missing_data_is_generated_and_labelled_in_the_simulator(tmp_path):
     demo = tmp_path / "demos" / "put_the_bowl_on_the_plate_demo.hdf5"
     assert demo.is_file() and demo.with_name(demo.stem + ".traces.hdf5").is_file()
     assert load_policy(last).cfg.instructions == ["put the bowl on the plate"]
+
+
+@pytest.mark.sim
+def test_a_gripper_frame_run_records_each_scene_projection(demo_root, tmp_path, monkeypatch):
+    """The checkpoint carries the projections it was trained with, so evaluation needs no env for it."""
+    import numpy as np
+
+    from tracepolicy.data.scene_camera import scene_projection
+    from tracepolicy.envs.libero.suites import get_task
+    from tracepolicy.training.checkpoint import load_checkpoint
+
+    monkeypatch.setenv("TRACEPOLICY_CACHE", str(tmp_path / "cache"))
+    overrides = ("policy.trace_frame=gripper", "policy.trace_late_fusion=true")
+    train(_smoke(demo_root, *overrides), tmp_path / "run")
+    cfg = load_checkpoint(tmp_path / "run").policy.cfg
+    assert cfg.trace_frame == "gripper" and sorted(cfg.scene_projections) == sorted(
+        cfg.instructions
+    )
+    for t in (0, 1):
+        np.testing.assert_allclose(
+            cfg.scene_projections[get_task("libero_goal", t).language],
+            scene_projection("libero_goal", t),
+        )

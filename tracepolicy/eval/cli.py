@@ -175,8 +175,22 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--data", required=True, help="folder of held-out *_demo.hdf5 files, labelled")
     t.add_argument("--samples", type=int, default=256)
     t.add_argument(
+        "--guidance",
+        type=float,
+        nargs="*",
+        default=[],
+        help="also score trace policies sampled with these trace guidance weights",
+    )
+    t.add_argument(
         "--out", default=None, help="folder for trace_use.json/.md (default: print only)"
     )
+    sc = sub.add_parser(
+        "screen",
+        help="the trace-option screen: trace-use scores against a trace-free baseline, pass/fail",
+    )
+    sc.add_argument("trace_use_json", help="trace_use.json written by trace-use --out")
+    sc.add_argument("--baseline", required=True, help="the trace-free checkpoint in that file")
+    sc.add_argument("--out", required=True, help="folder for screen.json/.md")
     args = parser.parse_args(argv)
 
     if args.command == "compare":
@@ -200,10 +214,17 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(json.dumps(summary["suites"], indent=2))
         return 0
+    if args.command == "screen":
+        from .trace_use import screen, screen_markdown, write_screen
+
+        rows = screen(json.loads(Path(args.trace_use_json).read_text()), args.baseline)
+        write_screen(rows, args.out)
+        print(screen_markdown(rows))
+        return 0
     if args.command == "trace-use":
         from .trace_use import markdown, trace_use, write
 
-        result = trace_use(args.checkpoints, args.data, args.samples)
+        result = trace_use(args.checkpoints, args.data, args.samples, guidance=args.guidance)
         print(markdown(result))
         if args.out:
             write(result, args.out)

@@ -60,8 +60,14 @@ def _scores(policy, dataset, idx: np.ndarray, drop_instruction: bool) -> dict[st
 
 
 def trace_use(
-    checkpoints: Sequence[str], data: str, samples: int = 256, seed: int = 0
+    checkpoints: Sequence[str],
+    data: str,
+    samples: int = 256,
+    seed: int = 0,
+    guidance: Sequence[float] = (),
 ) -> dict[str, dict]:
+    """Scores per checkpoint; `guidance` also scores each trace policy sampled with those trace
+    guidance weights (a sampling setting: the weights are the same)."""
     from tracepolicy.training.checkpoint import load_policy
     from tracepolicy.training.dataset import DemoDataset
 
@@ -95,6 +101,13 @@ def trace_use(
         row.update(_scores(policy, dataset, idx, drop_instruction=False))
         if getattr(policy, "no_instruction", None) is not None:  # trained with language dropout
             row["no_instruction"] = _scores(policy, dataset, idx, drop_instruction=True)
+        if cfg.trace_mode != "none" and guidance:
+            trained_with = cfg.trace_guidance
+            row["guidance"] = {}
+            for w in guidance:
+                cfg.trace_guidance = float(w)
+                row["guidance"][str(float(w))] = _scores(policy, dataset, idx, False)
+            cfg.trace_guidance = trained_with
         out[str(ckpt)] = row
     return out
 
@@ -106,7 +119,9 @@ def markdown(result: dict[str, dict]) -> str:
     ]
     for ckpt, r in result.items():
         # The second row: the same, with the instruction replaced by "no instruction".
-        for name, scores in ((ckpt, r), (f"{ckpt}, no instruction", r.get("no_instruction"))):
+        rows = [(ckpt, r), (f"{ckpt}, no instruction", r.get("no_instruction"))]
+        rows += [(f"{ckpt}, guidance {w}", g) for w, g in r.get("guidance", {}).items()]
+        for name, scores in rows:
             if scores is None:
                 continue
             swapped = f"{scores['mse_swapped_trace']:.5f}" if "mse_swapped_trace" in scores else "-"
@@ -124,6 +139,72 @@ def write(result: dict[str, dict], out: str | Path) -> None:
     for name, text in (
         ("trace_use.json", json.dumps(result, indent=2)),
         ("trace_use.md", markdown(result)),
+    ):
+        tmp = out / (name + ".partial")
+        tmp.write_text(text + "\n")
+        tmp.replace(out / name)
+
+
+# An option passes the screen when the policy reads its trace and the trace lowers the error.
+PASS_RATIO = 1.3
+PASS_MSE_VS_BASELINE = 0.9
+
+
+def screen(result: dict[str, dict], baseline: str) -> list[dict]:
+    """One row per trace checkpoint (and per guidance weight): its scores against the baseline's
+    (a trace-free DP of the same data and budget) own-trace MSE, and whether it passes."""
+    by_name = {Path(k).name: v for k, v in result.items()}
+    base = result.get(baseline) or by_name.get(Path(baseline).name)
+    if base is None:
+        raise KeyError(f"screen: baseline {baseline!r} is not among {sorted(result)}")
+    base_mse = base["mse_true_trace"]
+    rows = []
+    for ckpt, r in result.items():
+        variants = [("", r)] + [(f"guidance {w}", g) for w, g in r.get("guidance", {}).items()]
+        for variant, s in variants:
+            ratio = s.get("swapped_over_true")
+            vs_base = s["mse_true_trace"] / base_mse
+            rows.append(
+                {
+                    "arm": Path(ckpt).name,
+                    "variant": variant,
+                    "trace_mode": r["trace_mode"],
+                    "mse_own": s["mse_true_trace"],
+                    "mse_swapped": s.get("mse_swapped_trace"),
+                    "ratio": ratio,
+                    "mse_vs_baseline": vs_base,
+                    "passes": bool(
+                        ratio is not None
+                        and ratio >= PASS_RATIO
+                        and vs_base <= PASS_MSE_VS_BASELINE
+                    ),
+                }
+            )
+    return rows
+
+
+def screen_markdown(rows: list[dict]) -> str:
+    lines = [
+        f"| arm | sampling | action MSE, own trace | swapped trace | ratio (>= {PASS_RATIO}) "
+        f"| own / DP (<= {PASS_MSE_VS_BASELINE}) | passes |",
+        "| --- | --- | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for r in rows:
+        swapped = "-" if r["mse_swapped"] is None else f"{r['mse_swapped']:.5f}"
+        ratio = "-" if r["ratio"] is None else f"{r['ratio']:.3f}"
+        lines.append(
+            f"| {r['arm']} | {r['variant'] or 'plain'} | {r['mse_own']:.5f} | {swapped} | {ratio} "
+            f"| {r['mse_vs_baseline']:.3f} | {'yes' if r['passes'] else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
+def write_screen(rows: list[dict], out: str | Path) -> None:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in (
+        ("screen.json", json.dumps(rows, indent=2)),
+        ("screen.md", screen_markdown(rows)),
     ):
         tmp = out / (name + ".partial")
         tmp.write_text(text + "\n")
