@@ -95,3 +95,64 @@ def test_a_folder_without_demos_is_named(tmp_path, setup):
     _, dp, _ = setup
     with pytest.raises(FileNotFoundError, match=str(tmp_path)):
         trace_use([dp], str(tmp_path))
+
+
+def test_guidance_weights_are_scored_with_the_same_weights(setup):
+    tmp = setup[0]
+    ckpt = _checkpoint(tmp / "dpt_drop", "tokens", trace_dropout=0.2)
+    r = trace_use([ckpt], str(tmp / "data"), samples=8, guidance=[1.0, 3.0])[ckpt]
+    assert set(r["guidance"]) == {"1.0", "3.0"}
+    assert r["guidance"]["1.0"] == {
+        k: r[k] for k in r["guidance"]["1.0"]
+    }  # w = 1 is plain sampling
+    assert r["guidance"]["3.0"]["mse_true_trace"] != r["mse_true_trace"]
+
+
+def test_screen_passes_an_option_only_when_it_reads_the_trace_and_beats_dp(tmp_path, capsys):
+    from tracepolicy.eval.trace_use import screen
+
+    result = {
+        "runs/dp": {"trace_mode": "none", "samples": 8, "mse_true_trace": 0.040},
+        "runs/read_and_better": {
+            "trace_mode": "tokens",
+            "samples": 8,
+            "mse_true_trace": 0.030,
+            "mse_swapped_trace": 0.045,
+            "swapped_over_true": 1.5,
+        },
+        "runs/read_not_better": {
+            "trace_mode": "tokens",
+            "samples": 8,
+            "mse_true_trace": 0.038,
+            "mse_swapped_trace": 0.057,
+            "swapped_over_true": 1.5,
+            "guidance": {
+                "2.0": {
+                    "mse_true_trace": 0.034,
+                    "mse_swapped_trace": 0.060,
+                    "swapped_over_true": 1.76,
+                }
+            },
+        },
+        "runs/ignored": {
+            "trace_mode": "tokens",
+            "samples": 8,
+            "mse_true_trace": 0.030,
+            "mse_swapped_trace": 0.030,
+            "swapped_over_true": 1.0,
+        },
+    }
+    rows = {(r["arm"], r["variant"]): r for r in screen(result, "runs/dp")}
+    assert rows[("read_and_better", "")]["passes"]
+    assert not rows[("read_not_better", "")]["passes"]
+    assert rows[("read_not_better", "guidance 2.0")]["passes"]  # 0.034 / 0.040 = 0.85
+    assert not rows[("ignored", "")]["passes"] and not rows[("dp", "")]["passes"]
+    (tmp_path / "tu.json").write_text(json.dumps(result))
+    assert (
+        main(["screen", str(tmp_path / "tu.json"), "--baseline", "runs/dp", "--out", str(tmp_path)])
+        == 0
+    )
+    assert json.loads((tmp_path / "screen.json").read_text())[1]["passes"] is True
+    assert "| read_and_better | plain |" in capsys.readouterr().out
+    with pytest.raises(KeyError, match="baseline"):
+        screen(result, "runs/missing")

@@ -213,8 +213,9 @@ def test_bad_trace_options_are_refused_by_name(overrides, message):
 @pytest.mark.sim
 def test_scene_projection_puts_the_state_gripper_on_the_grip_site(tmp_path, monkeypatch):
     """The cached scene matrix maps the policy state's end effector onto the gripper in the image."""
-    from tracepolicy.data import scene_camera
     from tracepolicy.envs.libero import LiberoEnv
+
+    from tracepolicy.data import scene_camera
 
     monkeypatch.setenv("TRACEPOLICY_CACHE", str(tmp_path))
     P = scene_camera.scene_projection("libero_goal", 8)

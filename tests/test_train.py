@@ -239,9 +239,9 @@ def test_missing_data_is_generated_and_labelled_in_the_simulator(tmp_path):
 def test_a_gripper_frame_run_records_each_scene_projection(demo_root, tmp_path, monkeypatch):
     """The checkpoint carries the projections it was trained with, so evaluation needs no env for it."""
     import numpy as np
+    from tracepolicy.envs.libero.suites import get_task
 
     from tracepolicy.data.scene_camera import scene_projection
-    from tracepolicy.envs.libero.suites import get_task
     from tracepolicy.training.checkpoint import load_checkpoint
 
     monkeypatch.setenv("TRACEPOLICY_CACHE", str(tmp_path / "cache"))
