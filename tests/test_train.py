@@ -60,6 +60,17 @@ def test_every_trace_mode_composes_into_the_policy(trace):
     assert (cfg.trace.augmentation.noise_px > 0) == (trace != "none")
 
 
+def test_the_gripper_trace_preset_sets_its_policy_options_and_schedule():
+    cfg = _compose("trace=tokens_gripper")
+    check_config(cfg)
+    assert cfg.policy.trace_mode == "tokens" and cfg.policy.trace_frame == "gripper"
+    assert cfg.policy.trace_late_fusion and cfg.policy.trace_local_cond
+    assert cfg.suite.requery_every == 15
+    # Later overrides still win over the preset.
+    cfg = _compose("trace=tokens_gripper", "policy.trace_local_cond=false", "suite.requery_every=8")
+    assert not cfg.policy.trace_local_cond and cfg.suite.requery_every == 8
+
+
 @pytest.mark.parametrize(
     ("preset", "dims", "size"),
     [("smoke", [16, 32], 32), ("cpu", [64, 128, 256], 64), ("paper", [256, 512, 1024], 128)],

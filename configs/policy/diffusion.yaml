@@ -12,3 +12,10 @@ num_train_timesteps: 100
 num_inference_steps: 10
 beta_schedule: squaredcos_cap_v2
 prediction_type: epsilon
+# Trace conditioning options (see tracepolicy.policy.PolicyConfig for each; docs/RESULTS.md screens them):
+trace_frame: image          # image | gripper: also the points relative to the gripper's image position
+trace_late_fusion: false    # the raw trace numbers also drive the FiLM of the UNet's last two blocks
+trace_local_cond: false     # ... and enter every action step through a conv encoder (DP's local_cond)
+trace_aux_weight: 0.0       # > 0: predict the trace from the observation features (auxiliary loss)
+trace_dropout: 0.0          # training: drop the trace (keep the instruction) in this share of samples
+trace_guidance: 1.0         # sampling: classifier-free guidance weight on the trace (1 = none)
