@@ -182,6 +182,8 @@ def test_one_demo_is_overfitted(tmp_path):
     cfg = _smoke(
         root,
         "suite.tasks=[0]",
+        "data.demos_per_task=1",
+        "data.render_resolution=32",
         "steps=400",
         "batch_size=10",
         "save_every=400",
@@ -233,3 +235,88 @@ def test_missing_data_is_generated_and_labelled_in_the_simulator(tmp_path):
     demo = tmp_path / "demos" / "put_the_bowl_on_the_plate_demo.hdf5"
     assert demo.is_file() and demo.with_name(demo.stem + ".traces.hdf5").is_file()
     assert load_policy(last).cfg.instructions == ["put the bowl on the plate"]
+
+
+def test_demo_files_that_do_not_match_the_request_are_refused_in_a_users_folder(
+    demo_root, tmp_path
+):
+    from tracepolicy.errors import ConfigError
+
+    # The tiny suite is 2 demos at 64 px, profile fast: asking for other render settings is refused
+    # before anything is written, not silently trained on.
+    for override, words in (
+        ("data.render_resolution=128", r"rendered at \[64, 64\]"),
+        ("data.render_profile=libero", "profile 'fast'"),
+    ):
+        with pytest.raises(ConfigError, match=words):
+            train(_smoke(demo_root, override), tmp_path / "run")
+        assert not (tmp_path / "run").exists()
+    # More demos than the file holds: with allow_short=false refused, else trained on and recorded.
+    with pytest.raises(ConfigError, match="holds 2 demos"):
+        train(_smoke(demo_root, "data.demos_per_task=3", "data.allow_short=false"), tmp_path / "r")
+    # Fewer demos than the file holds: the run trains on exactly the number it records.
+    train(_smoke(demo_root, "data.demos_per_task=1", "steps=1"), tmp_path / "one")
+    env = load_policy_config(tmp_path / "one")["env"]
+    assert env["num_demos"] == 2  # one per task, two tasks
+
+
+def load_policy_config(run):
+    from tracepolicy.training.checkpoint import read_checkpoint_config
+
+    return read_checkpoint_config(run)
+
+
+@pytest.mark.parametrize("key", ["data.demos_per_task", "data.max_demos_per_task"])
+def test_zero_demos_is_refused(key):
+    from tracepolicy.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=key):
+        check_config(_compose(f"{key}=0"))
+
+
+def test_a_broken_last_link_resumes_from_the_newest_complete_step(demo_root, tmp_path):
+    run = tmp_path / "run"
+    train(_smoke(demo_root, "steps=6", "save_every=2", "stop_after=4"), run)
+    ckpts = run / "checkpoints"
+    before = (ckpts / "000004" / "model.safetensors").read_bytes()
+    (ckpts / "last").unlink()
+    (ckpts / "last").symlink_to("000099")  # dangling
+    train(_smoke(demo_root, "steps=6", "save_every=2", "resume=true"), run)
+    assert (ckpts / "000004" / "model.safetensors").read_bytes() == before
+    steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [1, 2, 3, 4, 5, 6]  # resumed at 4, not restarted at 0
+    # A newer step folder that is incomplete is never overwritten: the run refuses instead.
+    (ckpts / "000008").mkdir()
+    from tracepolicy.errors import BadFileError
+
+    with pytest.raises(BadFileError, match=r"\['000008'\]"):
+        train(_smoke(demo_root, "steps=10", "save_every=2", "resume=true"), run)
+    # Without resume=true, step folders behind a broken link still count as existing checkpoints.
+    (ckpts / "last").unlink()
+    with pytest.raises(FileExistsError, match="resume=true"):
+        train(_smoke(demo_root, "steps=6"), run)
+
+
+def test_a_refused_resume_writes_nothing(demo_root, tmp_path):
+    from tracepolicy.errors import ConfigError
+
+    run = tmp_path / "run"
+    train(_smoke(demo_root, "steps=2"), run)
+    config = (run / "config.yaml").read_bytes()
+    with pytest.raises(ConfigError, match="trace_mode"):
+        train(_smoke(demo_root, "steps=4", "resume=true", "trace=raster"), run)
+    assert (run / "config.yaml").read_bytes() == config
+
+
+def test_resume_truncates_metrics_and_removes_stale_temporaries(demo_root, tmp_path):
+    run = tmp_path / "run"
+    train(_smoke(demo_root, "steps=6", "save_every=3", "stop_after=3"), run)
+    # A run killed after logging steps 4-5 (and mid-save): its lines and temp folder go on resume.
+    with (run / "metrics.jsonl").open("a") as f:
+        f.write('{"step": 4, "loss": 1.0}\n{"step": 5, "loss": 1.0}\n{"step": 6, "lo')
+    (run / "checkpoints" / ".000006.abc123").mkdir()
+    (run / "checkpoints" / ".last.4242").symlink_to("000003")
+    train(_smoke(demo_root, "steps=6", "save_every=3", "resume=true"), run)
+    steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [1, 2, 3, 4, 5, 6]
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["000003", "000006", "last"]

@@ -372,23 +372,63 @@ def _assemble(cfg: GenerateConfig, task_id: int, name: str, kept: list[Job]) -> 
     return write_demo_file(out, demos(), _data_attrs(cfg, task_id))
 
 
-def _existing_file_ok(path: Path, cfg: GenerateConfig) -> bool:
+def demo_file_mismatch(
+    path: Path,
+    demos_per_task: int,
+    resolution: int,
+    cameras: list[str],
+    render_profile: str,
+    require_ours: bool = True,
+) -> str | None:
+    """Why the demo file at `path` cannot serve a request, or None when it can.
+
+    A file of ours records its render settings (resolution, profile, cameras), which must match the
+    request; an upstream file (no tracepolicy attrs) is accepted as it is unless `require_ours`.
+    Either kind must hold at least `demos_per_task` demos.
+    """
     from tracepolicy.data.hdf5 import DemoFileReader
 
     if not path.is_file():
-        return False
+        return f"{path}: no such file"
     try:
         with DemoFileReader(path, validate=False) as r:
-            a = r.data_attrs
-            return (
-                r.num_demos >= cfg.demos_per_task
-                and list(np.asarray(a.get("tracepolicy_resolution", [])).tolist())
-                == [cfg.resolution, cfg.resolution]
-                and list(a.get("tracepolicy_cameras", [])) == list(cfg.cameras)
-                and a.get("tracepolicy_render_profile") == cfg.render_profile
-            )
-    except (OSError, ValueError):
+            a, n = r.data_attrs, r.num_demos
+    except (OSError, ValueError) as exc:
+        return f"{path}: not a readable demo file ({exc})"
+    if n < demos_per_task:
+        return f"{path} holds {n} demos; data.demos_per_task={demos_per_task} asks for more"
+    if "tracepolicy_resolution" not in a:
+        return f"{path}: an upstream file (no recorded render settings)" if require_ours else None
+    res = list(np.asarray(a.get("tracepolicy_resolution")).tolist())
+    if res != [resolution, resolution]:
+        return f"{path} was rendered at {res}; data.render_resolution={resolution} asks for [{resolution}, {resolution}]"
+    profile = a.get("tracepolicy_render_profile")
+    if profile != render_profile:
+        return (
+            f"{path} was rendered with profile {profile!r}; data.render_profile={render_profile!r}"
+        )
+    have = list(a.get("tracepolicy_cameras", []))
+    if not set(cameras) <= set(have):
+        return f"{path} has cameras {have}; policy.cameras={list(cameras)} needs {sorted(set(cameras) - set(have))}"
+    return None
+
+
+def _holds_exactly(path: Path, cfg: GenerateConfig, n: int) -> bool:
+    from tracepolicy.data.hdf5 import DemoFileReader
+
+    if demo_file_mismatch(path, n, cfg.resolution, list(cfg.cameras), cfg.render_profile):
         return False
+    with DemoFileReader(path, validate=False) as r:
+        return r.num_demos == n
+
+
+def _existing_file_ok(path: Path, cfg: GenerateConfig) -> bool:
+    return (
+        demo_file_mismatch(
+            path, cfg.demos_per_task, cfg.resolution, list(cfg.cameras), cfg.render_profile
+        )
+        is None
+    )
 
 
 # -- the driver ----------------------------------------------------------------------------------
@@ -482,8 +522,13 @@ def generate(cfg: GenerateConfig) -> dict[int, dict]:
             table[t]["status"] = "written"
         else:
             table[t]["status"] = f"short: {len(kept)}/{cfg.demos_per_task} demos"
-            if kept:  # still useful: write what there is, clearly counted in num_demos
+            path = out_dir / f"{spec.name}_demo.hdf5"
+            # Still useful: write what there is, clearly counted in num_demos. A file that already
+            # holds exactly these demos is kept as it is (rewriting it would stale its trace labels).
+            if kept and not _holds_exactly(path, cfg, len(kept)):
                 table[t]["file"] = str(_assemble(cfg, t, spec.name, kept))
+            elif kept:
+                table[t]["file"] = str(path)
     table_stats = {**stats, "wall_s": bar.format_dict.get("elapsed", 0.0)}
     _write_report(cfg, table, table_stats)
     return table

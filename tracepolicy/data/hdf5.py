@@ -18,6 +18,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from tracepolicy.errors import BadFileError
+
 # Keys every demo must have (upstream files also have these).
 REQUIRED_DEMO_KEYS = ("actions", "states", "rewards", "dones")
 # Observation keys of the official layout and the trailing shape each must have.
@@ -42,7 +44,7 @@ JSON_ATTRS = (
 )
 
 
-class DemoFileError(ValueError):
+class DemoFileError(BadFileError):
     """A demo file that does not follow the official layout; the message names the file and key."""
 
 

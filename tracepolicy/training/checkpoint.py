@@ -9,8 +9,9 @@ Layout of ``{run}/checkpoints/{step:06d}/`` (``last`` is a symlink to the newest
 - ``training_state/``: ``model.safetensors`` (raw weights) and ``state.pt`` (optimizer, LR scheduler, EMA,
   RNG states, step) -- plain state dicts, never pickled objects.
 
-A step folder is written under a temporary name and renamed into place, so a crash leaves either the
-old checkpoint or the new one, never half of one.
+A step folder is written under a temporary name, fsynced (files and folder), renamed into place and
+the parent folder fsynced, so a crash or a power loss leaves either the old checkpoint or the new one,
+never half of one. Temporary folders of killed saves are removed by `remove_stale_temporaries`.
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import shutil
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,11 +31,14 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from tracepolicy.errors import BadFileError, MissingFileError
 from tracepolicy.policy import PolicyConfig, TracePolicy
 
 FORMAT = "tracepolicy-checkpoint"
 FORMAT_VERSION = 1
 LAST = "last"
+# Names save_checkpoint uses while writing: `.000084.<random>` folders, `.000084.old`, `.last.<pid>`.
+_TEMPORARY = re.compile(rf"^\.(\d+\..+|{LAST}\.\d+)$")
 
 
 @dataclass
@@ -121,6 +127,7 @@ def save_checkpoint(
             (tmp / "training_state").mkdir()
             save_file(raw, str(tmp / "training_state" / "model.safetensors"))
             torch.save(training_state, tmp / "training_state" / "state.pt")
+        _fsync_tree(tmp)  # the data is on disk before the rename makes it visible
         final = ckpt_root / name
         if final.exists():  # re-saving a step: move the old folder aside before the swap
             old = final.with_name(f".{name}.old")
@@ -133,6 +140,7 @@ def save_checkpoint(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    _fsync_dir(ckpt_root)
     _point_last(ckpt_root, name)
     if keep > 0:
         steps = sorted(p for p in ckpt_root.iterdir() if p.name.isdigit() and p.is_dir())
@@ -142,20 +150,85 @@ def save_checkpoint(
     return final
 
 
+def _fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_tree(folder: Path) -> None:
+    """fsync every file below `folder`, then the folders themselves (deepest first)."""
+    for root, _dirs, files in os.walk(folder, topdown=False):
+        for f in files:
+            with open(os.path.join(root, f), "rb") as fh:
+                os.fsync(fh.fileno())
+        _fsync_dir(Path(root))
+
+
 def _point_last(ckpt_root: Path, name: str) -> None:
     tmp_link = ckpt_root / f".{LAST}.{os.getpid()}"
     tmp_link.unlink(missing_ok=True)
     os.symlink(name, tmp_link)  # relative: the run folder can be moved
     os.replace(tmp_link, ckpt_root / LAST)
+    _fsync_dir(ckpt_root)
+
+
+def remove_stale_temporaries(run_dir: str | os.PathLike) -> list[Path]:
+    """Delete what killed saves left in ``run_dir/checkpoints`` (only one trainer writes a run)."""
+    root = Path(run_dir) / "checkpoints"
+    removed = []
+    if root.is_dir():
+        for p in root.iterdir():
+            if _TEMPORARY.match(p.name):
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p, ignore_errors=True)
+                else:
+                    p.unlink(missing_ok=True)
+                removed.append(p)
+    return removed
+
+
+def _is_complete(folder: Path) -> bool:
+    return (folder / "config.json").is_file() and (folder / "model.safetensors").is_file()
+
+
+def step_folders(ckpt_root: str | os.PathLike) -> list[Path]:
+    """The ``{step:06d}`` folders of a ``checkpoints`` folder, oldest first (complete or not)."""
+    root = Path(ckpt_root)
+    if not root.is_dir():
+        return []
+    return sorted(
+        (p for p in root.iterdir() if p.name.isdigit() and p.is_dir() and not p.is_symlink()),
+        key=lambda p: int(p.name),
+    )
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """A step folder from a step folder, a ``last`` link, a ``checkpoints`` folder or a run folder."""
+    """A step folder from a step folder, a ``last`` link, a ``checkpoints`` folder or a run folder.
+
+    For a run or ``checkpoints`` folder it is the newest complete step folder: a ``last`` link that
+    is broken (or lags behind after a crash between rename and link swap) is not followed blindly.
+    """
     p = Path(path)
-    for candidate in (p, p / LAST, p / "checkpoints" / LAST):
-        if (candidate / "config.json").is_file() and (candidate / "model.safetensors").is_file():
-            return candidate.resolve()
-    raise FileNotFoundError(
+    if _is_complete(p):
+        return p.resolve()
+    for root in (p, p / "checkpoints"):
+        complete = [f for f in step_folders(root) if _is_complete(f)]
+        link = root / LAST
+        if complete:
+            newest = complete[-1].resolve()
+            if link.is_symlink() and (not _is_complete(link) or link.resolve() != newest):
+                print(
+                    f"note: {link} points to {os.readlink(link)!r}, not to the newest complete "
+                    f"checkpoint; using {newest.name}",
+                    file=sys.stderr,
+                )
+            return newest
+        if _is_complete(link):
+            return link.resolve()
+    raise MissingFileError(
         f"no checkpoint at {p}: expected a folder with config.json and model.safetensors "
         "(a checkpoints/{step} folder, its 'last' link, or a run folder)"
     )
@@ -163,13 +236,14 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
 
 def read_checkpoint_config(path: str | os.PathLike) -> dict[str, Any]:
     ckpt = resolve_checkpoint(path)
-    config = json.loads((ckpt / "config.json").read_text())
-    if config.get("format") != FORMAT:
-        raise ValueError(
+    config = _read_json(ckpt / "config.json")
+    if not isinstance(config, dict) or config.get("format") != FORMAT:
+        config = config if isinstance(config, dict) else {}
+        raise BadFileError(
             f"{ckpt / 'config.json'}: 'format' is {config.get('format')!r}; expected {FORMAT!r}"
         )
     if config.get("format_version", 0) > FORMAT_VERSION:
-        raise ValueError(
+        raise BadFileError(
             f"{ckpt / 'config.json'}: format_version {config['format_version']} is newer than this "
             f"library's {FORMAT_VERSION}"
         )
@@ -180,13 +254,13 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
     """The EMA policy (eval mode) with its config and stats."""
     ckpt = resolve_checkpoint(path)
     config = read_checkpoint_config(ckpt)
-    stats = json.loads((ckpt / "stats.json").read_text())
+    stats = _read_json(ckpt / "stats.json")
     # The saved weights hold the instruction vectors: no sentence encoder is needed (or contacted).
     policy = TracePolicy(PolicyConfig.from_dict(config["policy"]), stats, encode_instructions=False)
-    weights = load_file(str(ckpt / "model.safetensors"))
+    weights = _load_weights(ckpt / "model.safetensors")
     missing, unexpected = policy.load_state_dict(weights, strict=False)
     if missing or unexpected:
-        raise ValueError(
+        raise BadFileError(
             f"{ckpt / 'model.safetensors'} does not match its config.json policy: "
             f"missing {missing[:5]}, unexpected {unexpected[:5]}"
         )
@@ -203,9 +277,32 @@ def load_training_state(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor
     ckpt = resolve_checkpoint(path)
     folder = ckpt / "training_state"
     if not (folder / "state.pt").is_file():
-        raise FileNotFoundError(
+        raise MissingFileError(
             f"{folder}: no training state (this checkpoint can evaluate, not resume)"
         )
-    return load_file(str(folder / "model.safetensors")), torch.load(
-        folder / "state.pt", weights_only=True
-    )
+    try:
+        state = torch.load(folder / "state.pt", weights_only=True)
+    except (RuntimeError, EOFError, OSError, ValueError) as exc:
+        raise BadFileError(f"{folder / 'state.pt'}: not a readable training state ({exc})") from exc
+    return _load_weights(folder / "model.safetensors"), state
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise MissingFileError(f"{path}: no such file (an incomplete checkpoint)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BadFileError(f"{path}: not valid JSON ({exc}); the checkpoint is damaged") from None
+
+
+def _load_weights(path: Path) -> dict[str, torch.Tensor]:
+    try:
+        return load_file(str(path))
+    except FileNotFoundError:
+        raise MissingFileError(f"{path}: no such file (an incomplete checkpoint)") from None
+    except Exception as exc:  # safetensors raises its own error types for truncated headers/data
+        raise BadFileError(
+            f"{path}: not a readable safetensors file ({type(exc).__name__}: {exc}); the checkpoint "
+            "is truncated or damaged"
+        ) from None

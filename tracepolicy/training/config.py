@@ -13,6 +13,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from tracepolicy.errors import ConfigError
 from tracepolicy.policy.config import TRACE_MODES, PolicyConfig
 from tracepolicy.training.augment import TraceAugmentation
 
@@ -137,7 +138,7 @@ def check_config(cfg: DictConfig) -> None:
     """Fail early, naming the key, on values the schema's types cannot rule out."""
 
     def fail(key: str, value: Any, expected: str) -> None:
-        raise ValueError(f"train config {key}={value!r}: expected {expected}")
+        raise ConfigError(f"train config {key}={value!r}: expected {expected}")
 
     if cfg.suite.name not in SUITE_EPISODE_LIMITS:
         fail("suite.name", cfg.suite.name, f"one of {list(SUITE_EPISODE_LIMITS)}")
@@ -150,6 +151,14 @@ def check_config(cfg: DictConfig) -> None:
     for key in ("batch_size", "steps", "log_every", "save_every"):
         if cfg[key] < 1:
             fail(key, cfg[key], "a positive integer")
+    if cfg.data.demos_per_task < 1:
+        fail("data.demos_per_task", cfg.data.demos_per_task, "a positive number of demos per task")
+    if cfg.data.max_demos_per_task is not None and cfg.data.max_demos_per_task < 1:
+        fail(
+            "data.max_demos_per_task",
+            cfg.data.max_demos_per_task,
+            "null (all of data.demos_per_task) or a positive number of demos",
+        )
     if cfg.optim.lr <= 0:
         fail("optim.lr", cfg.optim.lr, "a positive learning rate")
     k = requery_every(cfg)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 import uuid
 from pathlib import Path
@@ -22,14 +21,18 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from tqdm.auto import tqdm
 
-from tracepolicy.policy import TracePolicy
+from tracepolicy.errors import BadFileError, ConfigError, OutputExistsError
+from tracepolicy.eval.records import atomic_write_text
+from tracepolicy.policy import PolicyConfig, TracePolicy
 from tracepolicy.training.checkpoint import (
     load_training_state,
     read_checkpoint_config,
+    remove_stale_temporaries,
     resolve_checkpoint,
     rng_state,
     save_checkpoint,
     set_rng_state,
+    step_folders,
 )
 from tracepolicy.training.config import check_config, episode_limit, policy_config, requery_every
 from tracepolicy.training.dataset import BatchIndexSampler
@@ -129,6 +132,19 @@ class MetricsLogger:
                 config=OmegaConf.to_container(cfg, resolve=True),
             )
 
+    def truncate(self, step: int) -> None:
+        """Drop the lines after `step` (a run resumed there logs those steps again)."""
+        if not (self.enabled and self.path.is_file()):
+            return
+        keep = []
+        for line in self.path.read_text().splitlines():
+            try:
+                if json.loads(line)["step"] <= step:
+                    keep.append(line + "\n")
+            except (json.JSONDecodeError, KeyError, TypeError):
+                pass  # the torn last line of a killed run
+        atomic_write_text(self.path, "".join(keep))
+
     def log(self, step: int, metrics: dict[str, float]) -> None:
         if not self.enabled:
             return
@@ -143,22 +159,53 @@ class MetricsLogger:
 
 
 def _write_resolved_config(cfg: DictConfig, run_dir: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".config.", suffix=".yaml", dir=run_dir)
-    os.close(fd)
-    OmegaConf.save(cfg, tmp, resolve=True)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, run_dir / "config.yaml")
+    atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
 
 
-def _check_resume_compatible(ckpt: Path, policy: TracePolicy) -> None:
+def _check_resume_compatible(ckpt: Path, now: PolicyConfig) -> None:
     saved = read_checkpoint_config(ckpt)["policy"]
-    now = policy.cfg.to_dict()
-    diff = sorted(k for k in now if saved.get(k) != now[k])
+    now_d = now.to_dict()
+    diff = sorted(k for k in now_d if saved.get(k) != now_d[k])
     if diff:
-        raise ValueError(
+        raise ConfigError(
             f"resume=true: {ckpt} was trained with a different policy config (keys {diff}); "
             "use a new output_dir or the original overrides"
         )
+
+
+def _resume_point(cfg: DictConfig, run_dir: Path, rank: int) -> Path | None:
+    """The checkpoint a run continues from (None: a fresh start), refusing what would lose one.
+
+    Checked before any data is built or any file is written: a refused run changes nothing.
+    """
+    ckpt = resolve_checkpoint_or_none(run_dir)
+    folders = step_folders(run_dir / "checkpoints")
+    if not cfg.resume:
+        if ckpt is not None or folders:
+            raise OutputExistsError(
+                f"{run_dir} already holds checkpoints: pass resume=true to continue, or choose "
+                "another output_dir"
+            )
+        return None
+    if ckpt is None:
+        if folders:  # never start over a run whose checkpoints are all damaged
+            raise BadFileError(
+                f"resume=true: no complete checkpoint among {[f.name for f in folders]} in "
+                f"{run_dir / 'checkpoints'}; repair or remove them"
+            )
+        if rank == 0:
+            print(f"resume=true: no checkpoint in {run_dir}; starting from step 0")
+        return None
+    newer = [f.name for f in folders if int(f.name) > int(ckpt.name)]
+    if newer:  # incomplete folders past the resume point: saving would overwrite them
+        raise BadFileError(
+            f"resume=true: {run_dir / 'checkpoints'} has step folders {newer} newer than the newest "
+            f"complete checkpoint {ckpt.name}, but incomplete; remove them to resume from {ckpt.name}"
+        )
+    # Compare the policy config now (with the saved vocabulary, which the data may extend later).
+    saved = read_checkpoint_config(ckpt)
+    _check_resume_compatible(ckpt, policy_config(cfg, saved["policy"].get("instructions") or []))
+    return ckpt
 
 
 # -- the loop --------------------------------------------------------------------------------------
@@ -170,11 +217,12 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
     run_dir = Path(run_dir)
+    ckpt = _resume_point(cfg, run_dir, rank)  # every rank checks: none waits alone
+    dataset = build_dataset(cfg, rank=rank)
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(run_dir)
         _write_resolved_config(cfg, run_dir)
-
-    dataset = build_dataset(cfg, rank=rank)
     # The vocabulary covers every configured task, also one left without demos (allow_short), so the policy
     # can still be evaluated on the whole suite.
     vocabulary = list(dict.fromkeys([*suite_instructions(cfg), *dataset.instructions]))
@@ -206,30 +254,19 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
         )
 
     start_step = 0
-    if cfg.resume:
-        try:
-            ckpt = resolve_checkpoint(run_dir)
-        except FileNotFoundError:
-            ckpt = None
-            if rank == 0:
-                print(f"resume=true: no checkpoint in {run_dir}; starting from step 0")
-        if ckpt is not None:
-            _check_resume_compatible(ckpt, policy)
-            weights, state = load_training_state(ckpt)
-            policy.load_state_dict(weights)
-            optimizer.load_state_dict(state["optimizer"])
-            lr_scheduler.load_state_dict(state["lr_scheduler"])
-            if ema is not None:
-                ema.load_state_dict(state["ema"])
-                ema.to(device)
-            set_rng_state(state["rng"])
-            start_step = int(state["step"])
-            if rank == 0:
-                print(f"resumed from {ckpt} at step {start_step}")
-    elif resolve_checkpoint_or_none(run_dir) is not None:  # every rank checks: none waits alone
-        raise FileExistsError(
-            f"{run_dir} already holds checkpoints: pass resume=true to continue, or choose another output_dir"
-        )
+    if ckpt is not None:
+        _check_resume_compatible(ckpt, policy.cfg)
+        weights, state = load_training_state(ckpt)
+        policy.load_state_dict(weights)
+        optimizer.load_state_dict(state["optimizer"])
+        lr_scheduler.load_state_dict(state["lr_scheduler"])
+        if ema is not None:
+            ema.load_state_dict(state["ema"])
+            ema.to(device)
+        set_rng_state(state["rng"])
+        start_step = int(state["step"])
+        if rank == 0:
+            print(f"resumed from {ckpt} at step {start_step}")
 
     model: nn.Module = LossModule(policy)
     if world > 1:
@@ -244,6 +281,7 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
         "instructions": vocabulary,
     }
     logger = MetricsLogger(cfg, run_dir, enabled=rank == 0)
+    logger.truncate(start_step)
 
     def checkpoint(step: int) -> Path:
         return save_checkpoint(

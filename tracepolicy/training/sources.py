@@ -8,6 +8,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from tracepolicy.errors import ConfigError, MissingFileError
 from tracepolicy.paths import dataset_dir
 from tracepolicy.training.augment import TraceAugmentation
 from tracepolicy.training.config import episode_limit, requery_every
@@ -21,7 +22,7 @@ def suite_tasks(cfg: DictConfig) -> list[int]:
     tasks = list(range(count)) if cfg.suite.tasks is None else [int(t) for t in cfg.suite.tasks]
     bad = [t for t in tasks if not 0 <= t < count]
     if bad:
-        raise ValueError(
+        raise ConfigError(
             f"suite.tasks={tasks}: {bad} not in [0, {count}) for suite {cfg.suite.name!r}"
         )
     return tasks
@@ -41,26 +42,65 @@ def demo_files(cfg: DictConfig) -> list[Path]:
     return [root / f"{get_task(cfg.suite.name, t).name}_demo.hdf5" for t in suite_tasks(cfg)]
 
 
+def _mismatch(cfg: DictConfig, path: Path, demos: int | None = None) -> str | None:
+    """Why an existing demo file does not hold what the config asks for (None: it does)."""
+    from tracepolicy.data.generate import demo_file_mismatch
+
+    return demo_file_mismatch(
+        path,
+        cfg.data.demos_per_task if demos is None else demos,
+        cfg.data.render_resolution,
+        list(cfg.policy.cameras),
+        cfg.data.render_profile,
+        require_ours=False,
+    )
+
+
 def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
-    """The configured demo files; missing ones are generated (and sidecars labelled) when allowed."""
+    """The configured demo files, checked against the request (demo count, render settings).
+
+    Missing files are generated (and sidecars labelled) when allowed; a file of the own cache that
+    does not match is regenerated or extended; one in a user's folder (data.root) is refused, so a
+    run always trains on what its config.json records.
+    """
     files = demo_files(cfg)
     tasks = suite_tasks(cfg)
+    own_cache = not cfg.data.root
+    stale = {t: _mismatch(cfg, f) for t, f in zip(tasks, files, strict=True) if f.is_file()}
+    stale = {t: why for t, why in stale.items() if why}
+    if not own_cache and cfg.data.allow_short:
+        # A short file in a user's folder is what allow_short accepts (the expert's shortfall): train
+        # on the demos there are (config.json records how many); its render settings must still match.
+        for t in list(stale):
+            f = files[tasks.index(t)]
+            why = _mismatch(cfg, f, demos=0)
+            if why is None:
+                print(f"warning: {stale.pop(t)}: training on those (data.allow_short=true)")
+            else:
+                stale[t] = why
+    if stale and not (own_cache and cfg.data.generate):
+        why = next(iter(stale.values()))
+        raise ConfigError(
+            f"{why} (tasks {sorted(stale)}); match the data.* overrides to the files, or point "
+            "data.root elsewhere"
+        )
     missing = [t for t, f in zip(tasks, files, strict=True) if not f.is_file()]
-    if missing:
+    todo = sorted(set(missing) | set(stale))
+    if todo:
         if not cfg.data.generate:
-            raise FileNotFoundError(
+            raise MissingFileError(
                 f"demo files missing for {cfg.suite.name} tasks {missing}: "
                 f"{[str(files[tasks.index(t)]) for t in missing][:3]}... (data.generate=true makes them "
                 "in the simulator; or point data.root at a folder with the upstream files)"
             )
         from tracepolicy.data.generate import ensure_dataset
 
-        print(
-            f"generating {cfg.data.demos_per_task} demos for {cfg.suite.name} tasks {missing} ..."
-        )
+        for t, why in stale.items():
+            print(f"regenerating task {t}: {why}")
+        print(f"generating {cfg.data.demos_per_task} demos for {cfg.suite.name} tasks {todo} ...")
         ensure_dataset(
             cfg.suite.name,
-            tasks=missing,
+            tasks=todo,
             demos_per_task=cfg.data.demos_per_task,
             resolution=cfg.data.render_resolution,
             render_profile=cfg.data.render_profile,
@@ -120,7 +160,9 @@ def build_dataset(cfg: DictConfig, rank: int = 0):
     files = demo_files(cfg)
     if cfg.data.allow_short:
         files = [f for f in files if f.is_file()]
-    return DemoDataset(files, max_demos_per_file=cfg.data.max_demos_per_task, **common)
+    # The first demos_per_task demos of each file (fewer only where the expert fell short).
+    limit = min(cfg.data.demos_per_task, cfg.data.max_demos_per_task or cfg.data.demos_per_task)
+    return DemoDataset(files, max_demos_per_file=limit, **common)
 
 
 def env_metadata(cfg: DictConfig, dataset) -> dict[str, Any]:
@@ -137,4 +179,5 @@ def env_metadata(cfg: DictConfig, dataset) -> dict[str, Any]:
         "trace_schedule": {"requery_every": k, "label": trace_key(k)},
         "trace_mode": cfg.trace.mode,
         "data_source": cfg.data.source,
+        "num_demos": getattr(dataset, "num_episodes", None),
     }
