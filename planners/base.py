@@ -19,7 +19,25 @@ import numpy as np
 
 N_POINTS = 8
 # The failure kinds the schedule counts; a planner reports one of them in `Trace.failure`.
-FAILURE_KINDS = ("timeout", "error", "unparseable")
+# `invalid`: an answer that parsed but whose points are not finite or lie far outside the image.
+FAILURE_KINDS = ("timeout", "error", "unparseable", "invalid")
+# A valid trace's normalised points lie within this margin of the image, [-m, 1 + m] on each axis:
+# traces may leave the frame a little (objects near the border), never by half an image or more.
+TRACE_MARGIN = 0.5
+
+
+def implausible_points(points: np.ndarray) -> str | None:
+    """Why normalised points cannot be a trace of this image (None: they can)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if not np.isfinite(pts).all():
+        return "non-finite points"
+    lo, hi = float(pts.min()), float(pts.max())
+    if lo < -TRACE_MARGIN or hi > 1 + TRACE_MARGIN:
+        return (
+            f"points span [{lo:.3g}, {hi:.3g}] in normalised image coordinates; a trace must lie "
+            f"within [{-TRACE_MARGIN}, {1 + TRACE_MARGIN}]"
+        )
+    return None
 
 
 @dataclass
@@ -35,10 +53,17 @@ class Trace:
     failure: str | None = None  # None, or one of FAILURE_KINDS
 
     def __post_init__(self):
-        pts = np.asarray(self.points, dtype=np.float32)
-        if pts.shape != (N_POINTS, 2):
-            raise ValueError(f"Trace.points must have shape ({N_POINTS}, 2), got {pts.shape}")
-        self.points = pts
+        raw_pts = np.asarray(self.points, dtype=np.float64)  # before float32 turns 1e300 into inf
+        if raw_pts.shape != (N_POINTS, 2):
+            raise ValueError(f"Trace.points must have shape ({N_POINTS}, 2), got {raw_pts.shape}")
+        with np.errstate(over="ignore", invalid="ignore"):  # checked just below
+            self.points = raw_pts.astype(np.float32)
+        if self.valid and self.failure is None:
+            # Every planner's answer passes here, so no implausible trace is ever used or cached.
+            why = implausible_points(raw_pts)
+            if why is not None:
+                self.failure = "invalid"
+                self.meta = {**self.meta, "error": why}
         if self.failure is not None and self.failure not in FAILURE_KINDS:
             raise ValueError(
                 f"Trace.failure must be one of {FAILURE_KINDS} or None, got {self.failure!r}"

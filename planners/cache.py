@@ -116,6 +116,8 @@ class CachedPlanner(Planner):
         check_image(req.image)
         key = TraceCache.key(self.identity(), req.image, req.instruction, req.context)
         hit = self.cache.get(self.name, key)
+        if hit is not None and not hit.valid and not self.cache_failures:
+            hit = None  # an entry stored before it would be rejected: ask again
         if hit is not None:
             self.hits += 1
             hit.meta = {**hit.meta, "cache_hit": True}

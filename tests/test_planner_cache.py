@@ -93,3 +93,49 @@ def test_damaged_entry_is_a_miss(tmp_path):
     entry.write_text("{not json")
     assert planner.plan(_img(9), "x").valid and inner.calls == 2
     assert TraceCache(tmp_path).get("counting", entry.stem) is not None  # rewritten
+
+
+class FarAwayPlanner(Planner):
+    """Answers that parse but cannot be a trace of the image, until `fixed`."""
+
+    name = "far_away"
+
+    def __init__(self, value):
+        self.value, self.calls = value, 0
+
+    def plan(self, image, instruction, context=None):
+        self.calls += 1
+        return Trace(np.full((8, 2), self.value, np.float64), latency_s=0.1)
+
+
+def test_implausible_answers_are_counted_failures_and_never_cached(tmp_path):
+    from tracepolicy.planners import EpisodeTraceTracker, TraceSchedule
+    from tracepolicy.planners.base import TRACE_MARGIN
+
+    ctx = PlanContext(suite="libero_goal", task_id=3, init_state_id=7, step=0)
+    for value in (1e300, float("nan"), 10.0, -1.0):  # inf in float32, NaN, 10x and -1x the image
+        inner = FarAwayPlanner(value)
+        planner = CachedPlanner(inner, tmp_path / str(value))
+        trace = planner.plan(_img(10), "open the drawer", ctx)
+        assert not trace.valid and trace.failure == "invalid", value
+        assert "error" in trace.meta
+        tracker = EpisodeTraceTracker(TraceSchedule(None))
+        tracker.update(0, trace)
+        assert tracker.current() is None and tracker.stats.failures["invalid"] == 1
+        inner.value = 0.5  # the server is fixed: the rerun asks it again instead of a stored answer
+        assert planner.plan(_img(10), "open the drawer", ctx).valid and inner.calls == 2
+    # Inside the stated margin is a valid trace (points slightly off the frame are real).
+    assert Trace(np.full((8, 2), 1 + TRACE_MARGIN * 0.9, np.float32)).valid
+
+
+def test_a_bad_entry_cached_before_the_check_is_asked_again(tmp_path):
+    ctx = PlanContext(suite="libero_goal", task_id=3, init_state_id=7, step=0)
+    inner = CountingPlanner()
+    planner = CachedPlanner(inner, tmp_path)
+    planner.plan(_img(10), "x", ctx)
+    (entry,) = list(tmp_path.rglob("*.json"))
+    record = json.loads(entry.read_text())
+    record["trace"]["points"] = [[12.0, 12.0]] * 8  # what an older version accepted and stored
+    entry.write_text(json.dumps(record))
+    again = planner.plan(_img(10), "x", ctx)
+    assert again.valid and not again.meta.get("cache_hit") and inner.calls == 2

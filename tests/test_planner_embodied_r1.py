@@ -216,7 +216,7 @@ def test_http_failures_fall_back_and_are_counted(server):
     assert held[16] is held[0] and held[59] is held[0]  # failures keep the last valid trace
     assert held[60].repaired and held[74] is held[60]
     s = tracker.stats.to_dict()
-    assert s["failures"] == {"timeout": 1, "error": 1, "unparseable": 1} and s["repaired"] == 1
+    assert s["failures"] == {"timeout": 1, "error": 1, "unparseable": 1, "invalid": 0} and s["repaired"] == 1
     assert s["queries"] == 5
 
 
@@ -273,3 +273,12 @@ def test_server_rejects_an_unpinned_request(server):
         ChatCompletionsClient(base_url=server.base_url, pixels=504 * 504, max_retries=0).generate(
             FRAME, "put the bowl on the plate"
         )
+
+
+def test_answers_that_parse_but_lie_far_outside_the_image_are_invalid():
+    planner = EmbodiedR1Planner(base_url="http://127.0.0.1:9/v1")
+    huge = "<answer><point>[" + ", ".join(["[1e300, 200]"] * 8) + "]</point></answer>"
+    far = "<answer><point>[" + ", ".join(["[5040, 200]"] * 8) + "]</point></answer>"
+    for text in (huge, far):
+        trace = planner.trace_from_answer(text)
+        assert not trace.valid and trace.failure == "invalid" and trace.raw == text

@@ -81,7 +81,7 @@ def test_keep_last_holds_last_valid_trace_and_counts_failures():
     seen = run_episode(planner, tracker, 60)
     assert seen[:45] == [0] * 45  # the t=0 trace is kept through the two failed queries
     assert seen[45:] == [45] * 15
-    assert tracker.stats.failures == {"timeout": 1, "error": 0, "unparseable": 1}
+    assert tracker.stats.failures == {"timeout": 1, "error": 0, "unparseable": 1, "invalid": 0}
     assert tracker.stats.steps_without_trace == 0
 
 

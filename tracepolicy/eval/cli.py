@@ -186,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
         result = write_comparison(args.runs, out, args.labels)
         print(markdown(result))
         print(f"written: {out}/compare.md, compare.json, compare.png")
+        for w in result["warnings"]:
+            print(f"warning: {w}", file=sys.stderr)
         if not result["identical_episodes"]["identical"] and not args.allow_mismatch:
             print("error: the runs did not evaluate identical episodes", file=sys.stderr)
             return 1

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from .records import atomic_write_json, atomic_write_text, read_json
-from .stats import rate_summary
+from .stats import planner_failure_warning, rate_summary, summarize_episodes
 
 # Column order and names of the Embodied-R1 appendix table.
 SUITE_COLUMNS = [
@@ -160,6 +160,26 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
             )
             for label, r in zip(labels, runs, strict=True)
         }
+    # Per arm, over all its episodes: how far its traces can be trusted.
+    planner = {}
+    for label, r in zip(labels, runs, strict=True):
+        arm = (
+            summarize_episodes(r["episodes"])
+            if r["episodes"] and "success" in r["episodes"][0]
+            else {}
+        )
+        planner[label] = {
+            k: arm.get(k)
+            for k in (
+                "planner_queries",
+                "planner_failures",
+                "planner_failure_kinds",
+                "planner_repaired",
+                "sim_errors",
+                "policy_errors",
+            )
+        }
+    warnings = [w for lb in labels if (w := planner_failure_warning(lb, planner[lb]))]
     averages = {}
     for label in labels:
         rates = [suites[s][label]["success_rate"] for s in suites if suites[s][label]]
@@ -171,6 +191,8 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
         "tasks": tasks,
         "suites": suites,
         "average_over_suites": averages,
+        "planner": planner,
+        "warnings": warnings,
         "paper": PAPER_ROWS,
     }
 
@@ -199,6 +221,7 @@ def markdown(result: dict[str, Any]) -> str:
     else:
         lines.append("**WARNING: the arms did not run identical episodes:**")
         lines += [f"- {p}" for p in check["problems"]]
+    lines += [f"**WARNING: {w}**" for w in result.get("warnings", [])]
     lines += ["", "## Per suite (success %, paper appendix form)", ""]
     present = [(s, n) for s, n in SUITE_COLUMNS if s in result["suites"]]
     present += [(s, s) for s in result["suites"] if s not in dict(SUITE_COLUMNS)]
@@ -242,6 +265,29 @@ def markdown(result: dict[str, Any]) -> str:
             + " | ".join(_cell(arms[lb]) for lb in labels)
             + f" | {_delta(arms, labels)} |"
         )
+    if result.get("planner"):
+        lines += [
+            "",
+            "## Planner and errors (all episodes of each arm)",
+            "",
+            "| arm | queries | failures | timeout | error | unparseable | invalid | repaired "
+            "| sim errors | policy errors |",
+            "|" + " --- |" * 10,
+        ]
+        for label in labels:
+            a = result["planner"][label]
+            kinds = a.get("planner_failure_kinds") or {}
+            cells = [
+                a.get("planner_queries"),
+                a.get("planner_failures"),
+                *(kinds.get(k, 0) for k in ("timeout", "error", "unparseable", "invalid")),
+                a.get("planner_repaired"),
+                a.get("sim_errors"),
+                a.get("policy_errors"),
+            ]
+            lines.append(
+                f"| {label} | " + " | ".join("-" if c is None else str(c) for c in cells) + " |"
+            )
     if any(v is not None for t in result["tasks"] for v in t["goal_progress"].values()):
         lines += [
             "",

@@ -139,3 +139,10 @@ def checkpoint_env(path: str) -> dict[str, Any]:
     from tracepolicy.training.checkpoint import read_checkpoint_config
 
     return dict(read_checkpoint_config(path).get("env") or {})
+
+
+def checkpoint_step(path: str) -> int | None:
+    """The training step a checkpoint path (a run folder, `last`, a step folder) resolves to now."""
+    from tracepolicy.training.checkpoint import read_checkpoint_config
+
+    return read_checkpoint_config(path).get("step")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -25,10 +26,12 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from tracepolicy.errors import ConfigError, OutputExistsError
+
 from . import deps
 from .envbatch import EnvError, make_envs, state_digest
 from .policies import ObsHistory, build_obs_batch, policy_meta, predict_chunk
-from .records import EpisodeLog, EpisodeRecord, atomic_write_json, read_json
+from .records import EpisodeLog, EpisodeRecord, atomic_write_json, exclusive_lock, read_json
 from .report import write_reports
 from .video import EpisodeVideo
 
@@ -96,6 +99,9 @@ class RunInfo:
     settings: dict[str, Any]
     checkpoint: str | None = None
     label: str | None = None  # e.g. "DP" / "DP+trace" in compare tables
+    # The weights evaluated: the step the checkpoint path resolved to and a hash of the weights, so
+    # a resumed run never mixes episodes of two models behind the same path.
+    weights: dict[str, Any] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -119,6 +125,14 @@ def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
         return {**r, "settings": settings, "extra": {}, "label": None}
 
     a, b = comparable(old), comparable(json.loads(json.dumps(run)))
+    if a.get("weights") != b.get("weights"):
+        was, now = a.get("weights") or {}, b.get("weights") or {}
+        raise OutputExistsError(
+            f"{path}: this output directory holds episodes of other weights (step "
+            f"{was.get('step')}, sha256 {str(was.get('sha256'))[:12]}) than {run.get('checkpoint')} "
+            f"now resolves to (step {now.get('step')}, sha256 {str(now.get('sha256'))[:12]}); "
+            "use a new out_dir"
+        )
     if a != b:
         diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
         diff += sorted(
@@ -126,7 +140,7 @@ def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
             for k in set(a["settings"]) | set(b["settings"])
             if a["settings"].get(k) != b["settings"].get(k)
         )
-        raise ValueError(
+        raise OutputExistsError(
             f"{path}: this output directory holds a different evaluation (differs in {diff}); "
             f"use a new out_dir or delete it to start over"
         )
@@ -150,9 +164,62 @@ def evaluate(
     label: str | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Evaluate `policy` (with `planner` traces if the policy reads traces); returns the summary."""
+    """Evaluate `policy` (with `planner` traces if the policy reads traces); returns the summary.
+
+    One evaluation at a time writes into `out_dir` (an OS lock; a second one is refused).
+    """
     out_dir = Path(out_dir)
+    tasks = (
+        settings.tasks
+        if settings.tasks is not None
+        else list(range(deps.num_tasks(settings.suite)))
+    )
+    check_request(policy, settings, tasks)  # before any env is built or any file written
     out_dir.mkdir(parents=True, exist_ok=True)
+    with exclusive_lock(out_dir):
+        return _evaluate(policy, planner, settings, out_dir, tasks, checkpoint, label, progress)
+
+
+def check_request(policy, settings: EvalSettings, tasks: list[int]) -> None:
+    """Refuse tasks, init states and instructions that cannot be evaluated, naming the valid ones."""
+    count = deps.num_tasks(settings.suite)
+    bad = [t for t in tasks if not 0 <= t < count]
+    if bad:
+        raise ConfigError(f"tasks={tasks}: {bad} not in [0, {count}) for suite {settings.suite!r}")
+    cfg = getattr(policy, "cfg", None)
+    vocabulary = list(getattr(cfg, "instructions", None) or [])
+    uses_language = getattr(cfg, "language", "none") != "none" and settings.instruction
+    for t in tasks:
+        spec = deps.task_spec(settings.suite, t)
+        n = len(spec.init_states)
+        last = settings.first_init_state + settings.episodes_per_task - 1
+        if last >= n:
+            raise ConfigError(
+                f"first_init_state={settings.first_init_state} episodes_per_task="
+                f"{settings.episodes_per_task} asks for init states up to {last}; task {t} of "
+                f"{settings.suite} has init states 0..{n - 1}"
+            )
+        if uses_language and vocabulary and spec.language not in vocabulary:
+            raise ConfigError(
+                f"tasks={tasks}: the policy was not trained on task {t} ({spec.language!r}); it "
+                f"knows {len(vocabulary)} instructions: {vocabulary[:3]}"
+            )
+
+
+def weights_identity(policy, checkpoint: str | None) -> dict[str, Any] | None:
+    """{"step", "sha256"} of the weights being evaluated (None for an object without weights)."""
+    state = getattr(policy, "state_dict", None)
+    if state is None:
+        return None
+    h = hashlib.sha256()
+    for name, tensor in sorted(state().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    step = deps.checkpoint_step(checkpoint) if checkpoint else None
+    return {"step": step, "sha256": h.hexdigest()}
+
+
+def _evaluate(policy, planner, settings, out_dir, tasks, checkpoint, label, progress):
     meta = policy_meta(policy)
     if meta.uses_trace and planner is None:
         raise ValueError(
@@ -173,14 +240,10 @@ def evaluate(
         settings={**asdict(settings), "limit": settings.limit},
         checkpoint=checkpoint,
         label=label,
+        weights=weights_identity(policy, checkpoint),
     ).to_dict()
     _check_resume(out_dir, run)
     log = EpisodeLog(out_dir / "episodes.jsonl")
-    tasks = (
-        settings.tasks
-        if settings.tasks is not None
-        else list(range(deps.num_tasks(settings.suite)))
-    )
     ids = settings.init_state_ids()
     todo = sum(1 for t in tasks for k in ids if not log.done(settings.suite, t, k))
     bar = tqdm(
@@ -198,7 +261,10 @@ def evaluate(
             write_reports(out_dir, run, log.records())
     finally:
         bar.close()
-    return write_reports(out_dir, run, log.records())
+    summary = write_reports(out_dir, run, log.records())
+    for w in summary["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    return summary
 
 
 class TaskRunner:
@@ -370,6 +436,7 @@ class TaskRunner:
                     planner_failures=st.num_failures,
                     planner_latency_s=st.latency_sum_s,
                     planner_failure_kinds={kk: v for kk, v in st.failures.items() if v},
+                    planner_repaired=st.repaired,
                     trace_error_px=_mean_trace_error(trackers[i]),
                     goals_met_max=goals_best[i],
                     goals_total=goals_total[i],

@@ -7,12 +7,17 @@ last line from a killed process is ignored (that episode simply runs again).
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+from tracepolicy.errors import OutputExistsError
 
 
 @dataclass
@@ -31,6 +36,7 @@ class EpisodeRecord:
     planner_failures: int = 0
     planner_latency_s: float = 0.0
     planner_failure_kinds: dict[str, int] = field(default_factory=dict)
+    planner_repaired: int = 0  # answers with a point count other than 8, resampled
     trace_error_px: float | None = None  # mean point error vs the clean trace (corrupted planners)
     # Goal conditions (of the BDDL conjunction) holding at once, the most at any chunk end.
     goals_met_max: int | None = None
@@ -45,6 +51,27 @@ class EpisodeRecord:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+@contextmanager
+def exclusive_lock(folder: str | os.PathLike) -> Iterator[None]:
+    """Hold an OS lock (flock) on `folder/.lock` for the block; refuse if another process holds it.
+
+    The kernel drops the lock when its holder dies, so a killed run never leaves it behind.
+    """
+    path = Path(folder) / ".lock"
+    with open(path, "a") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise OutputExistsError(
+                f"{folder}: another evaluation is writing into this folder (it holds {path}); "
+                "wait for it to finish or use another out_dir"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .records import atomic_write_json, atomic_write_text
-from .stats import summarize_episodes
+from .stats import planner_failure_warning, summarize_episodes
 
 
 def build_summary(run: dict[str, Any], episodes: list[dict[str, Any]]) -> dict[str, Any]:
@@ -31,7 +31,15 @@ def build_summary(run: dict[str, Any], episodes: list[dict[str, Any]]) -> dict[s
             }
         )
     suites = {suite: summarize_episodes(eps) for suite, eps in sorted(by_suite.items())}
-    return {"run": run, "suites": suites, "tasks": tasks, "num_episodes": len(episodes)}
+    label = run.get("label") or run.get("checkpoint") or "policy"
+    warnings = [w for s in suites.values() if (w := planner_failure_warning(label, s))]
+    return {
+        "run": run,
+        "suites": suites,
+        "tasks": tasks,
+        "num_episodes": len(episodes),
+        "warnings": warnings,
+    }
 
 
 def _pct(x: float | None) -> str:
@@ -56,24 +64,39 @@ def markdown_table(summary: dict[str, Any]) -> str:
         "Goal conditions %: per episode, the largest share of the task's BDDL goal conditions that "
         "held at once (checked at every chunk end), averaged over episodes.",
         "",
+        "Planner failures: timeouts / errors / unparseable / invalid (non-finite or far outside the "
+        "image) answers; repaired: answers resampled to 8 points.",
+        "",
         "| suite | task | success % | 95% CI | goal conditions % | n | mean length | planner queries "
-        "| planner failures | sim errors |",
-        "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| planner failures | repaired | sim errors | policy errors |",
+        "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |",
     ]
     for t in summary["tasks"]:
         ml = "-" if t["mean_length"] is None else f"{t['mean_length']:.0f}"
         lines.append(
             f"| {t['suite']} | {t['task_id']}: {t['task_name']} | {_pct(t['success_rate'])} | {_ci(t['ci95'])} "
-            f"| {_pct(t.get('goal_progress'))} | {t['episodes']} | {ml} | {t['planner_queries']} | {t['planner_failures']} | {t['sim_errors']} |"
+            f"| {_pct(t.get('goal_progress'))} | {t['episodes']} | {ml} | {t['planner_queries']} "
+            f"| {_failures(t)} | {t.get('planner_repaired', 0)} | {t['sim_errors']} | {t.get('policy_errors', 0)} |"
         )
     for suite, s in summary["suites"].items():
         ml = "-" if s["mean_length"] is None else f"{s['mean_length']:.0f}"
         lines.append(
             f"| **{suite}** | all | **{_pct(s['success_rate'])}** | {_ci(s['ci95'])} "
             f"| {_pct(s.get('goal_progress'))} | {s['episodes']} | {ml} "
-            f"| {s['planner_queries']} | {s['planner_failures']} | {s['sim_errors']} |"
+            f"| {s['planner_queries']} | {_failures(s)} | {s.get('planner_repaired', 0)} "
+            f"| {s['sim_errors']} | {s.get('policy_errors', 0)} |"
         )
+    warnings = summary.get("warnings") or []
+    if warnings:
+        lines += ["", *[f"**WARNING: {w}**" for w in warnings]]
     return "\n".join(lines) + "\n"
+
+
+def _failures(row: dict[str, Any]) -> str:
+    """`12 (timeout 10, invalid 2)`: the total and its kinds."""
+    kinds = row.get("planner_failure_kinds") or {}
+    detail = ", ".join(f"{k} {v}" for k, v in kinds.items() if v)
+    return f"{row['planner_failures']} ({detail})" if detail else str(row["planner_failures"])
 
 
 def write_reports(

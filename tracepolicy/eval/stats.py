@@ -40,6 +40,30 @@ def rate_summary(successes: int, n: int) -> dict[str, Any]:
     }
 
 
+def _sum_kinds(dicts: Iterable[dict[str, int] | None]) -> dict[str, int]:
+    total: dict[str, int] = {}
+    for d in dicts:
+        for k, v in (d or {}).items():
+            total[k] = total.get(k, 0) + int(v)
+    return dict(sorted(total.items()))
+
+
+# Planner failures above this share of queries are flagged in results and comparisons.
+PLANNER_FAILURE_WARN = 0.05
+
+
+def planner_failure_warning(label: str, summary: dict[str, Any]) -> str | None:
+    """A one-line warning when an arm's planner failed on more than 5% of its queries."""
+    q, f = summary.get("planner_queries", 0), summary.get("planner_failures", 0)
+    if not q or f <= PLANNER_FAILURE_WARN * q:
+        return None
+    kinds = ", ".join(f"{k} {v}" for k, v in (summary.get("planner_failure_kinds") or {}).items())
+    return (
+        f"{label}: the planner failed on {f} of {q} queries ({100 * f / q:.0f}%: {kinds}); "
+        "its episodes ran on held or missing traces"
+    )
+
+
 def summarize_episodes(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
     """Aggregate episode records (see records.EpisodeRecord) of one task or one suite."""
     episodes = list(episodes)
@@ -59,6 +83,9 @@ def summarize_episodes(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
             ),
             "planner_queries": queries,
             "planner_failures": sum(e.get("planner_failures", 0) for e in episodes),
+            # Per kind (timeout, error, unparseable, invalid) and the answers resampled to 8 points.
+            "planner_failure_kinds": _sum_kinds(e.get("planner_failure_kinds") for e in episodes),
+            "planner_repaired": sum(e.get("planner_repaired", 0) for e in episodes),
             "planner_mean_latency_s": latency / queries if queries else None,
             "sim_errors": sum(1 for e in episodes if e.get("sim_error")),
             "policy_errors": sum(1 for e in episodes if e.get("policy_error")),
