@@ -216,7 +216,10 @@ def test_http_failures_fall_back_and_are_counted(server):
     assert held[16] is held[0] and held[59] is held[0]  # failures keep the last valid trace
     assert held[60].repaired and held[74] is held[60]
     s = tracker.stats.to_dict()
-    assert s["failures"] == {"timeout": 1, "error": 1, "unparseable": 1, "invalid": 0} and s["repaired"] == 1
+    assert (
+        s["failures"] == {"timeout": 1, "error": 1, "unparseable": 1, "invalid": 0}
+        and s["repaired"] == 1
+    )
     assert s["queries"] == 5
 
 

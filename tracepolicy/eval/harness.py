@@ -140,7 +140,7 @@ def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
             for k in set(a["settings"]) | set(b["settings"])
             if a["settings"].get(k) != b["settings"].get(k)
         )
-        raise OutputExistsError(
+        raise ConfigError(
             f"{path}: this output directory holds a different evaluation (differs in {diff}); "
             f"use a new out_dir or delete it to start over"
         )
