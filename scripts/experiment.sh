@@ -66,10 +66,13 @@ wait $dp || { echo "DP training failed: $OUT/train_dp.log" >&2; tail -20 "$OUT/t
 wait $dpt || { echo "DP+trace training failed: $OUT/train_dp_trace.log" >&2; tail -20 "$OUT/train_dp_trace.log" >&2; exit 1; }
 
 $PY -m tracepolicy.planners.learned train --data "$DATA_DIR" --out "$OUT/planner" --steps "$PLANNER_STEPS" --threads 2
-$PY eval.py checkpoint="$OUT/train_dp" $EVAL label=DP out_dir="$OUT/eval_dp"
-$PY eval.py checkpoint="$OUT/train_dp_trace" planner=oracle $EVAL label=DP+oracle out_dir="$OUT/eval_dp_trace"
+# One evaluation folder per training length: a rerun with a larger STEPS evaluates the new weights in
+# new folders (eval.py refuses to add episodes of other weights to a folder).
+EV="$OUT/eval_${STEPS}steps"
+$PY eval.py checkpoint="$OUT/train_dp" $EVAL label=DP out_dir="${EV}_dp"
+$PY eval.py checkpoint="$OUT/train_dp_trace" planner=oracle $EVAL label=DP+oracle out_dir="${EV}_dp_trace"
 $PY eval.py checkpoint="$OUT/train_dp_trace" planner=learned planner.checkpoint="$OUT/planner" $EVAL \
-    label=DP+learned out_dir="$OUT/eval_dp_learned"
-$PY -m tracepolicy.eval compare "$OUT/eval_dp" "$OUT/eval_dp_trace" "$OUT/eval_dp_learned" \
+    label=DP+learned out_dir="${EV}_dp_learned"
+$PY -m tracepolicy.eval compare "${EV}_dp" "${EV}_dp_trace" "${EV}_dp_learned" \
     --labels DP DP+oracle DP+learned --out "$OUT/compare"
 cat "$OUT/compare/compare.md"
