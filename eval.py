@@ -17,8 +17,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from tracepolicy.errors import report_user_errors
+
 
 @hydra.main(version_base="1.3", config_path="configs", config_name="eval")
+@report_user_errors  # a bad value or file: one line and exit status 2; a bug keeps its traceback
 def main(cfg: DictConfig) -> None:
     from tracepolicy.eval.cli import run_from_config
 

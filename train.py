@@ -9,12 +9,14 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from tracepolicy.errors import report_user_errors
 from tracepolicy.training.config import register_configs
 
 register_configs()
 
 
 @hydra.main(config_path="configs", config_name="train", version_base="1.3")
+@report_user_errors  # a bad value or file: one line and exit status 2; a bug keeps its traceback
 def main(cfg: DictConfig) -> None:
     import torch.distributed as dist
 

@@ -36,5 +36,23 @@ sweep:                     # mode=sweep only; the clean trace is always evaluate
 hydra:
   run:
     dir: outputs/hydra/eval/${now:%Y-%m-%d_%H-%M-%S}
+  help:
+    app_name: eval.py
+    template: |-
+      Closed-loop LIBERO evaluation of a checkpoint (resumable: rerunning skips finished episodes).
+
+      usage: python eval.py checkpoint=RUN [key=value ...]
+
+        python eval.py checkpoint=RUN_DP suite=libero_goal num_envs=2 out_dir=EVAL_DP
+        python eval.py checkpoint=RUN_TRACE planner=oracle tasks=[0,8] episodes_per_task=10
+        python eval.py checkpoint=RUN_TRACE planner=oracle mode=sweep
+
+      groups: suite=<configs/suite/*.yaml>   planner=<configs/planner/*.yaml> (oracle, learned, embodied_r1)
+      keys: checkpoint (required), out_dir, label, tasks (a list), episodes_per_task, first_init_state,
+        num_envs, max_episode_steps, seed, requery_every, on_planner_failure, instruction, planner_cache,
+        videos_per_task, render_profile, resolution, device, mode (eval|sweep)
+
+      Every key with its value: python eval.py --cfg job checkpoint=RUN
+      Reports over finished runs (compare, report, trace-use): python -m tracepolicy.eval --help
   job:
     chdir: false

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -223,7 +224,13 @@ def main(argv: list[str] | None = None) -> int:
         max_tokens=args.max_tokens,
         timeout_s=args.timeout_s,
     )
-    served = planner.backend.served_models()
+    try:
+        served = planner.backend.served_models()
+    except PlannerBackendError as exc:
+        print(
+            f"error: {exc} (is the server running at --base-url {args.base_url}?)", file=sys.stderr
+        )
+        return 2
     if args.model not in served:
         print(f"warning: {args.base_url} serves {served}, not {args.model!r}")
     trace = planner.plan(image, args.instruction)

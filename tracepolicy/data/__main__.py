@@ -6,6 +6,8 @@ Each command lives in its own module with a ``main(argv)``; imports are lazy so 
 import importlib
 import sys
 
+from tracepolicy.errors import report_user_errors
+
 COMMANDS = {
     "generate": ("tracepolicy.data.generate", "make demonstrations with the scripted experts"),
     "label": ("tracepolicy.data.labels", "write ground-truth trace labels for demo files"),
@@ -16,6 +18,7 @@ COMMANDS = {
 }
 
 
+@report_user_errors
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:

@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tracepolicy.errors import ConfigError, report_user_errors
+
 from . import deps
 
 _AUTO = "auto"
@@ -81,6 +83,11 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
     from .harness import evaluate
     from .policies import policy_meta
 
+    if cfg.get("checkpoint") in (None, "", "???"):
+        raise ConfigError(
+            "checkpoint= is required: a run folder, its checkpoints/ folder, a step folder or `last` "
+            "(e.g. python eval.py checkpoint=runs/dp_goal)"
+        )
     checkpoint = str(cfg["checkpoint"])
     ckpt_env = deps.checkpoint_env(checkpoint)
     settings = settings_from_config(cfg, ckpt_env)
@@ -147,8 +154,14 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
             planner.close()
 
 
+@report_user_errors
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tracepolicy.eval")
+    parser = argparse.ArgumentParser(
+        prog="python -m tracepolicy.eval",
+        description="Reports over finished evaluations. To evaluate a checkpoint closed loop, run "
+        "`python eval.py checkpoint=RUN [planner=oracle] [suite=libero_goal]` (see `python eval.py "
+        "--help`).",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("compare", help="put evaluation runs side by side (table, JSON, bar chart)")
     c.add_argument(
@@ -177,6 +190,10 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument(
         "--out", default=None, help="folder for trace_use.json/.md (default: print only)"
     )
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv:  # most who type the bare module want eval.py: say so first
+        parser.print_help()
+        return 2
     args = parser.parse_args(argv)
 
     if args.command == "compare":

@@ -59,7 +59,7 @@ class EvalSettings:
 
     def __post_init__(self) -> None:
         def fail(key: str, expected: str) -> None:
-            raise ValueError(f"EvalSettings.{key}={getattr(self, key)!r}: expected {expected}")
+            raise ConfigError(f"{key}={getattr(self, key)!r}: expected {expected}")
 
         if self.episodes_per_task < 1:
             fail("episodes_per_task", "a positive integer")
@@ -74,6 +74,10 @@ class EvalSettings:
         if self.videos_per_task < 0:
             fail("videos_per_task", "an integer >= 0")
         if self.tasks is not None:
+            if isinstance(self.tasks, str | int) or not all(
+                isinstance(t, int) and not isinstance(t, bool) for t in self.tasks
+            ):
+                fail("tasks", "null (every task) or a list of task ids, e.g. tasks=[0,3]")
             self.tasks = [int(t) for t in self.tasks]
 
     @property

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tracepolicy.errors import OutputExistsError
+from tracepolicy.errors import BadFileError, MissingFileError, OutputExistsError
 
 
 @dataclass
@@ -98,9 +98,9 @@ def read_json(path: str | os.PathLike) -> Any:
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such file") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        raise MissingFileError(f"{path}: no such file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BadFileError(f"{path}: not valid JSON ({exc})") from None
 
 
 class EpisodeLog:
@@ -123,10 +123,19 @@ class EpisodeLog:
             except json.JSONDecodeError:
                 if lineno == len(lines):  # torn write of a killed run: rerun that episode
                     break
-                raise ValueError(f"{self.path}:{lineno}: corrupt episode record") from None
-            key = (rec["suite"], int(rec["task_id"]), int(rec["init_state_id"]))
+                raise BadFileError(
+                    f"{self.path}:{lineno}: corrupt episode record (not JSON); only a torn last "
+                    "line is repaired by itself"
+                ) from None
+            try:
+                key = (rec["suite"], int(rec["task_id"]), int(rec["init_state_id"]))
+            except (KeyError, TypeError, ValueError):
+                raise BadFileError(
+                    f"{self.path}:{lineno}: not an episode record (needs suite, task_id, "
+                    "init_state_id)"
+                ) from None
             if key in self.episodes:
-                raise ValueError(f"{self.path}:{lineno}: episode {key} recorded twice")
+                raise BadFileError(f"{self.path}:{lineno}: episode {key} recorded twice")
             self.episodes[key] = rec
             good.append(line)
         if len(good) != sum(1 for ln in lines if ln.strip()):

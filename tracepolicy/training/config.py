@@ -120,6 +120,10 @@ class TrainConfig:
 
 def register_configs() -> None:
     ConfigStore.instance().store(name="train_schema", node=TrainConfig)
+    # `${tp.or:${output_dir},default}`: hydra's run dir (train.log) is output_dir when one is given.
+    OmegaConf.register_new_resolver(
+        "tp.or", lambda value, default: default if value is None else value, replace=True
+    )
 
 
 def requery_every(cfg: DictConfig) -> int | None:
