@@ -59,3 +59,18 @@ def test_gl_errors_are_retried_then_reported():
     assert len(calls) == 1  # not a GL error: no retry
     assert is_gl_error(RuntimeError("EGL_BAD_ALLOC"))
     assert not is_gl_error(KeyError("agentview"))
+
+
+def test_robosuite_starts_without_its_two_known_notices_and_keeps_others():
+    import subprocess
+    import sys
+
+    code = (
+        "import tracepolicy.envs.libero\n"
+        "from robosuite.utils.log_utils import ROBOSUITE_DEFAULT_LOGGER as log\n"
+        "log.warning('another robosuite warning')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    text = out.stdout + out.stderr
+    assert "private macro file" not in text and "make sure gym is installed" not in text
+    assert "another robosuite warning" in text

@@ -4,6 +4,10 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless default; must be set before mujoco loads
 
+from tracepolicy.envs.libero.quiet import import_robosuite_quietly  # noqa: E402
+
+import_robosuite_quietly()  # before anything else imports robosuite
+
 from tracepolicy.envs.libero.camera import CameraModel, Projection, camera_model  # noqa: E402
 from tracepolicy.envs.libero.env import (  # noqa: E402
     DEFAULT_CAMERAS,
