@@ -16,7 +16,7 @@ import sys
 import tempfile
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -384,17 +384,14 @@ def demo_file_mismatch(
 
     A file of ours records its render settings (resolution, profile, cameras), which must match the
     request; an upstream file (no tracepolicy attrs) is accepted as it is unless `require_ours`.
-    Either kind must hold at least `demos_per_task` demos.
+    Either kind must hold at least `demos_per_task` demos. An unreadable file raises DemoFileError.
     """
     from tracepolicy.data.hdf5 import DemoFileReader
 
     if not path.is_file():
         return f"{path}: no such file"
-    try:
-        with DemoFileReader(path, validate=False) as r:
-            a, n = r.data_attrs, r.num_demos
-    except (OSError, ValueError) as exc:
-        return f"{path}: not a readable demo file ({exc})"
+    with DemoFileReader(path, validate=False) as r:
+        a, n = r.data_attrs, r.num_demos
     if n < demos_per_task:
         return f"{path} holds {n} demos; data.demos_per_task={demos_per_task} asks for more"
     if "tracepolicy_resolution" not in a:
@@ -416,19 +413,22 @@ def demo_file_mismatch(
 def _holds_exactly(path: Path, cfg: GenerateConfig, n: int) -> bool:
     from tracepolicy.data.hdf5 import DemoFileReader
 
-    if demo_file_mismatch(path, n, cfg.resolution, list(cfg.cameras), cfg.render_profile):
+    if not _existing_file_ok(path, replace(cfg, demos_per_task=n)):
         return False
     with DemoFileReader(path, validate=False) as r:
         return r.num_demos == n
 
 
 def _existing_file_ok(path: Path, cfg: GenerateConfig) -> bool:
-    return (
-        demo_file_mismatch(
+    from tracepolicy.data.hdf5 import DemoFileError
+
+    try:
+        why = demo_file_mismatch(
             path, cfg.demos_per_task, cfg.resolution, list(cfg.cameras), cfg.render_profile
         )
-        is None
-    )
+    except DemoFileError:
+        return False  # a damaged file is made again
+    return why is None
 
 
 # -- the driver ----------------------------------------------------------------------------------

@@ -45,15 +45,21 @@ def demo_files(cfg: DictConfig) -> list[Path]:
 def _mismatch(cfg: DictConfig, path: Path, demos: int | None = None) -> str | None:
     """Why an existing demo file does not hold what the config asks for (None: it does)."""
     from tracepolicy.data.generate import demo_file_mismatch
+    from tracepolicy.data.hdf5 import DemoFileError
 
-    return demo_file_mismatch(
-        path,
-        cfg.data.demos_per_task if demos is None else demos,
-        cfg.data.render_resolution,
-        list(cfg.policy.cameras),
-        cfg.data.render_profile,
-        require_ours=False,
-    )
+    try:
+        return demo_file_mismatch(
+            path,
+            cfg.data.demos_per_task if demos is None else demos,
+            cfg.data.render_resolution,
+            list(cfg.policy.cameras),
+            cfg.data.render_profile,
+            require_ours=False,
+        )
+    except DemoFileError as exc:
+        if cfg.data.root or not cfg.data.generate:
+            raise  # a user's damaged file: say so, never overwrite it
+        return f"{exc}"  # the own cache makes it again
 
 
 def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
