@@ -13,7 +13,7 @@ from tracepolicy.errors import ConfigError, OutputExistsError
 from tracepolicy.eval.compare import markdown, write_comparison
 from tracepolicy.eval.harness import EvalSettings, evaluate
 from tracepolicy.eval.policies import ScriptedPolicy
-from tracepolicy.eval.records import EpisodeRecord, exclusive_lock
+from tracepolicy.eval.records import EpisodeRecord
 from tracepolicy.eval.report import write_reports
 from tracepolicy.policy import PolicyConfig, TracePolicy
 from tracepolicy.training.checkpoint import load_policy, save_checkpoint
@@ -69,9 +69,13 @@ def test_a_task_the_policy_never_trained_on_is_refused(tmp_path):
 
 
 def test_a_second_evaluation_into_the_same_folder_is_refused(tmp_path):
-    # Another process holds the lock the same way (flock on its own open file).
-    with exclusive_lock(tmp_path), pytest.raises(OutputExistsError, match="another evaluation"):
-        evaluate(_scripted(), None, _settings(), tmp_path, progress=False)
+    import fcntl
+
+    # Another evaluation holds the folder's OS lock (flock on its own open file description).
+    with open(tmp_path / ".lock", "a") as other:
+        fcntl.flock(other.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(OutputExistsError, match="another evaluation"):
+            evaluate(_scripted(), None, _settings(), tmp_path, progress=False)
     assert not (tmp_path / "episodes.jsonl").exists()
 
 
