@@ -320,3 +320,27 @@ def test_resume_truncates_metrics_and_removes_stale_temporaries(demo_root, tmp_p
     steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert steps == [1, 2, 3, 4, 5, 6]
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["000003", "000006", "last"]
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_stale_file_in_the_own_cache_is_regenerated_as_asked(tmp_path, monkeypatch):
+    from tracepolicy.data.hdf5 import DemoFileReader
+    from tracepolicy.training.checkpoint import read_checkpoint_config
+
+    monkeypatch.setenv("TRACEPOLICY_CACHE", str(tmp_path / "cache"))
+    # What an earlier smoke run left: 2 demos at 64 px, profile fast. This run asks for 1 at 32 px.
+    (old,) = write_tiny_suite(tmp_path / "cache" / "datasets" / "libero_goal", tasks=(8,), size=64)
+    cfg = _compose(
+        "preset=smoke",
+        "suite.tasks=[8]",
+        "data.demos_per_task=1",
+        "data.render_resolution=32",
+        "steps=1",
+        "progress=false",
+    )
+    last = train(cfg, tmp_path / "run")
+    with DemoFileReader(old) as r:
+        assert r.num_demos == 1 and list(r.data_attrs["tracepolicy_resolution"]) == [32, 32]
+    env = read_checkpoint_config(last)["env"]
+    assert env["data_resolution"] == [32, 32] and env["num_demos"] == 1
