@@ -131,6 +131,11 @@ def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
     a, b = comparable(old), comparable(json.loads(json.dumps(run)))
     if a.get("weights") != b.get("weights"):
         was, now = a.get("weights") or {}, b.get("weights") or {}
+        if not was:
+            raise OutputExistsError(
+                f"{path}: this output directory records no hash of the weights it evaluated (written "
+                "by an older version), so its episodes cannot be matched to these; use a new out_dir"
+            )
         raise OutputExistsError(
             f"{path}: this output directory holds episodes of other weights (step "
             f"{was.get('step')}, sha256 {str(was.get('sha256'))[:12]}) than {run.get('checkpoint')} "

@@ -7,6 +7,8 @@
   (the start and the end are always kept), so the trace keeps 8 points but loses its detail;
 - drop the whole trace: the query returns no trace (counted as a planner failure, `error`),
   and the harness's failure policy applies.
+A noisy trace that lands more than `TRACE_MARGIN` (half an image) outside the frame is an `invalid`
+failure, as it would be from any planner in deployment (at 32 px noise a few percent of queries).
 The randomness is seeded by (seed, suite, task, init state, step): a query gets the same corruption
 in every run, whatever the batching. Each trace records `meta["trace_error_px"]`, the mean point
 distance to the clean trace in reference-frame pixels.
