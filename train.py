@@ -1,7 +1,7 @@
 """Train a trace-conditioned Diffusion Policy: ``python train.py suite=libero_goal trace=tokens preset=cpu``.
 
 Groups: suite, policy, trace (none/tokens/raster/overlay), planner (optional), preset (smoke/cpu/paper).
-``resume=true hydra.run.dir=<run folder>`` continues a run exactly; ``torchrun --nproc_per_node=N
+``output_dir=RUN resume=true`` continues a run exactly (train.log goes there too); ``torchrun --nproc_per_node=N
 train.py ...`` trains on N GPUs with torch DDP.
 """
 
