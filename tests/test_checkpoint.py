@@ -139,3 +139,43 @@ def test_missing_or_foreign_checkpoint_is_a_clear_error(tmp_path):
     cfg.write_text(json.dumps({**data, "format": "something-else"}))
     with pytest.raises(ValueError, match="'format' is 'something-else'"):
         load_policy(tmp_path)
+
+
+def test_every_file_and_folder_is_fsynced_before_it_becomes_visible(tmp_path, monkeypatch):
+    import os
+
+    from tracepolicy.training import checkpoint as ck
+
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        real_fsync(fd)
+
+    def replace(src, dst):
+        events.append(("replace", str(src), str(dst)))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(ck.os, "fsync", fsync)
+    monkeypatch.setattr(ck.os, "replace", replace)
+    final = save_checkpoint(tmp_path, 2, _policy(), {}, STATS, training_state={"step": 2})
+    rename = next(i for i, e in enumerate(events) if e[0] == "replace" and e[2] == str(final))
+    tmp = events[rename][1]
+    synced_before = {e[1] for e in events[:rename] if e[0] == "fsync"}
+    for rel in ("model.safetensors", "config.json", "stats.json", "training_state/state.pt", ""):
+        assert os.path.join(tmp, rel).rstrip("/") in synced_before, rel
+    root = str((tmp_path / "checkpoints").resolve())
+    assert ("fsync", root) in events[rename:]  # the rename itself reaches the disk
+
+
+def test_stale_temporaries_of_killed_saves_are_removed(tmp_path):
+    from tracepolicy.training.checkpoint import remove_stale_temporaries
+
+    save_checkpoint(tmp_path, 2, _policy(), {}, STATS)
+    root = tmp_path / "checkpoints"
+    (root / ".000004.k3j2").mkdir()
+    (root / ".000002.old").mkdir()
+    (root / ".last.123").symlink_to("000002")
+    removed = remove_stale_temporaries(tmp_path)
+    assert len(removed) == 3 and sorted(p.name for p in root.iterdir()) == ["000002", "last"]
