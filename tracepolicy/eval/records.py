@@ -7,12 +7,17 @@ last line from a killed process is ignored (that episode simply runs again).
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+from tracepolicy.errors import BadFileError, MissingFileError, OutputExistsError
 
 
 @dataclass
@@ -31,6 +36,7 @@ class EpisodeRecord:
     planner_failures: int = 0
     planner_latency_s: float = 0.0
     planner_failure_kinds: dict[str, int] = field(default_factory=dict)
+    planner_repaired: int = 0  # answers with a point count other than 8, resampled
     trace_error_px: float | None = None  # mean point error vs the clean trace (corrupted planners)
     # Goal conditions (of the BDDL conjunction) holding at once, the most at any chunk end.
     goals_met_max: int | None = None
@@ -45,6 +51,27 @@ class EpisodeRecord:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+@contextmanager
+def exclusive_lock(folder: str | os.PathLike) -> Iterator[None]:
+    """Hold an OS lock (flock) on `folder/.lock` for the block; refuse if another process holds it.
+
+    The kernel drops the lock when its holder dies, so a killed run never leaves it behind.
+    """
+    path = Path(folder) / ".lock"
+    with open(path, "a") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise OutputExistsError(
+                f"{folder}: another evaluation is writing into this folder (it holds {path}); "
+                "wait for it to finish or use another out_dir"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
@@ -71,9 +98,9 @@ def read_json(path: str | os.PathLike) -> Any:
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such file") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        raise MissingFileError(f"{path}: no such file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BadFileError(f"{path}: not valid JSON ({exc})") from None
 
 
 class EpisodeLog:
@@ -96,10 +123,19 @@ class EpisodeLog:
             except json.JSONDecodeError:
                 if lineno == len(lines):  # torn write of a killed run: rerun that episode
                     break
-                raise ValueError(f"{self.path}:{lineno}: corrupt episode record") from None
-            key = (rec["suite"], int(rec["task_id"]), int(rec["init_state_id"]))
+                raise BadFileError(
+                    f"{self.path}:{lineno}: corrupt episode record (not JSON); only a torn last "
+                    "line is repaired by itself"
+                ) from None
+            try:
+                key = (rec["suite"], int(rec["task_id"]), int(rec["init_state_id"]))
+            except (KeyError, TypeError, ValueError):
+                raise BadFileError(
+                    f"{self.path}:{lineno}: not an episode record (needs suite, task_id, "
+                    "init_state_id)"
+                ) from None
             if key in self.episodes:
-                raise ValueError(f"{self.path}:{lineno}: episode {key} recorded twice")
+                raise BadFileError(f"{self.path}:{lineno}: episode {key} recorded twice")
             self.episodes[key] = rec
             good.append(line)
         if len(good) != sum(1 for ln in lines if ln.strip()):
