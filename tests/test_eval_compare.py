@@ -147,3 +147,38 @@ def test_paper_form_table_over_four_suites(tmp_path):
     assert "| DP | 50.0 | 60.0 | 70.0 | 40.0 | 55.0 |" in md
     assert "| DP (paper) | 64.3 | 76.1 | 71.4 | 45.9 | 64.4 |" in md
     assert "| DP + Embodied-R1 trace (paper) | 80.7 | 89.6 | 78.7 | 68.7 | 79.4 |" in md
+
+
+def test_compare_records_what_each_arm_was(tmp_path):
+    """arm_info: the checkpoint's trace/language modes and budget at the evaluated step, the
+    planner, and whether the instruction was given; a vanished checkpoint is said to be missing."""
+    import torch
+
+    from tracepolicy.policy import PolicyConfig, TracePolicy
+    from tracepolicy.training.checkpoint import save_checkpoint
+
+    stats = {k: {"min": [-1.0] * d, "max": [1.0] * d} for k, d in (("action", 7), ("state", 8))}
+    cfg = PolicyConfig.preset(
+        "smoke", trace_mode="tokens", instructions=["a", "b"], trace_late_fusion=True
+    )
+    torch.manual_seed(0)
+    meta = {"env": {"tasks": [0, 1]}, "train": {"steps": 30, "batch_size": 8}}
+    save_checkpoint(tmp_path / "ckpt", 20, TracePolicy(cfg, stats), meta, stats)
+    dp = _write_run(tmp_path / "dp", "DP", {0: [1, 0]})
+    tr = _write_run(tmp_path / "tr", "DP+oracle", {0: [1, 1]})
+    run = json.loads((tr / "summary.json").read_text())["run"]
+    run.update(
+        checkpoint=str(tmp_path / "ckpt"),
+        planner={"name": "oracle"},
+        weights={"step": 20, "sha256": "f00"},
+        policy={"trace_mode": "tokens"},
+    )
+    run["settings"]["instruction"] = False
+    write_reports(tr, run, EpisodeLog(tr / "episodes.jsonl").records())
+    result = compare_runs([dp, tr], ["DP", "DP+oracle"])
+    a = result["arm_info"]["DP+oracle"]
+    assert a["checkpoint_found"] and a["planner"] == "oracle" and a["instruction"] is False
+    assert a["language"] == "learned" and a["trace_options"]["trace_late_fusion"] is True
+    assert a["training"]["samples_per_task"] == 20 * 8 / 2 and a["step"] == 20
+    assert result["arm_info"]["DP"]["checkpoint_found"] is False
+    assert "| DP+oracle | tokens | image | learned | no | oracle | 20 | 80 |" in markdown(result)

@@ -63,6 +63,79 @@ def load_run(path: str | os.PathLike) -> dict[str, Any]:
     return {"summary": summary, "episodes": episodes, "path": str(folder)}
 
 
+def arm_info(run: dict[str, Any]) -> dict[str, Any]:
+    """What an arm was: the policy's trace and language modes, whether the evaluation gave the
+    instruction, the planner, the evaluated weights (step, hash) and their training budget.
+
+    The policy and budget come from the checkpoint's config.json at the evaluated step; when that
+    folder is gone they are None and `checkpoint_found` says so."""
+    info = run["summary"]["run"]
+    settings = info.get("settings") or {}
+    weights = info.get("weights") or {}
+    planner = info.get("planner") or {}
+    out: dict[str, Any] = {
+        "suite": settings.get("suite"),
+        "instruction": bool(settings.get("instruction", True)),
+        "planner": planner.get("name") if planner else None,
+        "checkpoint": info.get("checkpoint"),
+        "step": weights.get("step"),
+        "weights_sha256": weights.get("sha256"),
+        "trace_mode": (info.get("policy") or {}).get("trace_mode"),
+        "language": None,
+        "trace_options": None,
+        "training": None,
+        "checkpoint_found": False,
+    }
+    config = _checkpoint_config(info.get("checkpoint"), weights.get("step"))
+    if config is None:
+        return out
+    policy, train, env = config.get("policy", {}), config.get("train", {}), config.get("env", {})
+    tasks = env.get("tasks") or []
+    batch = train.get("batch_size")
+    step = out["step"] if out["step"] is not None else train.get("steps")
+    out.update(
+        checkpoint_found=True,
+        language=policy.get("language"),
+        trace_options={
+            k: policy.get(k)
+            for k in (
+                "trace_frame",
+                "trace_late_fusion",
+                "trace_local_cond",
+                "trace_aux_weight",
+                "trace_dropout",
+                "trace_guidance",
+                "language_dropout",
+            )
+        },
+        training={
+            "steps": step,
+            "batch_size": batch,
+            "tasks": tasks,
+            "requery_every": (env.get("trace_schedule") or {}).get("requery_every"),
+            "samples_per_task": (step * batch / len(tasks)) if step and batch and tasks else None,
+        },
+    )
+    return out
+
+
+def _checkpoint_config(checkpoint: str | None, step: int | None) -> dict[str, Any] | None:
+    """config.json of the evaluated step folder of a run (or of the given step folder)."""
+    if not checkpoint:
+        return None
+    path = Path(checkpoint)
+    candidates = [path / "config.json"]
+    if step is not None:
+        candidates.insert(0, path / "checkpoints" / f"{int(step):06d}" / "config.json")
+    for c in candidates:
+        if c.is_file():
+            try:
+                return json.loads(c.read_text())
+            except json.JSONDecodeError:
+                return None
+    return None
+
+
 def check_identical_episodes(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Did every run evaluate the same (suite, task, init state) with the same seed and start state?"""
 
@@ -192,6 +265,7 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
         "suites": suites,
         "average_over_suites": averages,
         "planner": planner,
+        "arm_info": {label: arm_info(r) for label, r in zip(labels, runs, strict=True)},
         "warnings": warnings,
         "paper": PAPER_ROWS,
     }
@@ -222,6 +296,24 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append("**WARNING: the arms did not run identical episodes:**")
         lines += [f"- {p}" for p in check["problems"]]
     lines += [f"**WARNING: {w}**" for w in result.get("warnings", [])]
+    if result.get("arm_info"):
+        lines += ["", "## Arms", ""]
+        lines += [
+            "| arm | trace | trace frame | language | instruction at eval | planner | step "
+            "| samples per task |",
+            "| --- | --- | --- | --- | --- | --- | ---: | ---: |",
+        ]
+        for label in labels:
+            a = result["arm_info"][label]
+            options = a.get("trace_options") or {}
+            budget = (a.get("training") or {}).get("samples_per_task")
+            lines.append(
+                f"| {label} | {a.get('trace_mode') or '-'} | "
+                f"{options.get('trace_frame') or '-' if a.get('trace_mode') != 'none' else '-'} | "
+                f"{a.get('language') or '-'} | {'yes' if a['instruction'] else 'no'} | "
+                f"{a.get('planner') or '-'} | {a.get('step') if a.get('step') is not None else '-'} | "
+                f"{'-' if budget is None else f'{budget:,.0f}'} |"
+            )
     lines += ["", "## Per suite (success %, paper appendix form)", ""]
     present = [(s, n) for s, n in SUITE_COLUMNS if s in result["suites"]]
     present += [(s, s) for s in result["suites"] if s not in dict(SUITE_COLUMNS)]

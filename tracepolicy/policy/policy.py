@@ -281,7 +281,7 @@ class TracePolicy(nn.Module):
     # ----- training -----
     def compute_loss(self, batch: Mapping[str, Any]) -> Tensor:
         cfg = self.cfg
-        b = len(batch["instruction"])
+        b = _batch_size(batch)
         drop_trace = None
         if self.training and cfg.trace_dropout > 0:
             drop_trace = torch.rand(b, device=self.device) < cfg.trace_dropout
@@ -314,7 +314,7 @@ class TracePolicy(nn.Module):
 
     def trace_prediction_loss(self, batch: Mapping[str, Any], cond: dict) -> Tensor:
         """MSE of the auxiliary head's 8 points (normalised xy) against the samples' valid traces."""
-        points, valid = self._trace(batch, len(batch["instruction"]))
+        points, valid = self._trace(batch, _batch_size(batch))
         predicted = self.trace_head(cond["observation"]).reshape(points.shape)
         error = (predicted - points).square().mean(dim=(1, 2))
         weight = valid.to(error.dtype)
@@ -327,7 +327,7 @@ class TracePolicy(nn.Module):
     ) -> Tensor:
         """-> (B, n_action_steps, action_dim) in env units (DDIM, centre crop)."""
         cfg = self.cfg
-        b = len(obs_batch["instruction"])
+        b = _batch_size(obs_batch)
         guided = cfg.trace_guidance != 1.0
         cond = self.conditions(obs_batch, random_crop=False)
         global_film = self.unet.global_film(cond["global"], cond["late"])
@@ -433,6 +433,13 @@ class _Denoiser(nn.Module):
         return self.unet(
             sample, steps, global_film=global_film, local=local if self.has_local else None
         )
+
+
+def _batch_size(batch: Mapping[str, Any]) -> int:
+    """B, from the state (every batch has one; the instruction list may be absent)."""
+    if "state" not in batch:
+        raise KeyError(f"batch['state']: missing (batch keys: {sorted(batch)})")
+    return int(len(batch["state"]))
 
 
 def _tensor(batch: Mapping[str, Any], key: str, device: torch.device) -> Tensor:
