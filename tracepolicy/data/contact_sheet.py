@@ -35,7 +35,7 @@ class ContactSheetConfig:
 
 def _first_frames(demo_path: Path, keys: list[str], resolution, env=None) -> list[np.ndarray]:
     from tracepolicy.data.hdf5 import DemoFileReader
-    from tracepolicy.data.labels import CAMERA, task_of_file
+    from tracepolicy.data.labels import CAMERA, reset_to_demo, task_of_file
     from tracepolicy.envs.libero import LiberoEnv
 
     with DemoFileReader(demo_path, validate=False) as reader:
@@ -49,8 +49,7 @@ def _first_frames(demo_path: Path, keys: list[str], resolution, env=None) -> lis
         try:
             frames = []
             for key in keys:
-                attrs = reader.demo_attrs(key)
-                env.reset(options={"init_state_id": int(attrs.get("init_state_id", 0))})
+                reset_to_demo(env, reader.demo_attrs(key))
                 env.set_sim_state(reader._group(key)["states"][0])
                 frames.append(env.render_images()[CAMERA])
         finally:

@@ -14,8 +14,9 @@ centre barely moves over its stage (a knob turns in place), the trace is the gri
 through the contact instead (up to the last step the fingers touch the part), and ``fallback`` is
 set for those steps.
 
-Replays use the task's ``LiberoEnv`` reset to the demo's ``init_state_id`` (the fixture layout is a
-model parameter, not part of ``states``); upstream demos without it use init state 0.
+Replays use the task's ``LiberoEnv`` reset to the demo's ``init_state_id`` (0 if absent) with the
+fixture poses of the demo's ``model_file`` (the fixture layout is a model parameter, not part of
+``states``; upstream files record theirs only there): ``reset_to_demo``.
 
 Output: the sidecar ``{task}_demo.traces.hdf5`` described in docs/ARCHITECTURE.md, written through a
 ``.partial`` file that keeps finished demos, so an interrupted run resumes and the final file
@@ -34,7 +35,7 @@ import numpy as np
 
 from tracepolicy.traces import N_POINTS, make_trace, normalize
 
-LABELLER_VERSION = 1
+LABELLER_VERSION = 2  # 2: settling is no stage; replays use the file's fixture poses
 CAMERA = "agentview"
 DEFAULT_REQUERY_EVERY = 15
 # A stage whose object's centre travels less than this (metres, path length) "barely moves": a
@@ -273,6 +274,52 @@ def _leading_geom(pos: np.ndarray, camera_pos) -> int:
     return int(np.argmin(np.linalg.norm(pos[0] - np.asarray(camera_pos), axis=1)))
 
 
+def fixture_poses(model_xml: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{body: (pos, quat)} of the fixed bodies placed in the world (fixtures: cabinets, stoves,
+    ...) in a demo's ``model_file`` XML; empty when the XML has none (or is no MJCF)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(model_xml)
+    except ET.ParseError:
+        return {}
+    out = {}
+    for body in root.findall("./worldbody/body"):
+        name = body.get("name")
+        if not name or body.find("joint") is not None or body.find("freejoint") is not None:
+            continue
+        pos = np.array(body.get("pos", "0 0 0").split(), dtype=np.float64)
+        quat = np.array(body.get("quat", "1 0 0 0").split(), dtype=np.float64)
+        if pos.shape == (3,) and quat.shape == (4,):
+            out[name] = (pos, quat)
+    return out
+
+
+def reset_to_demo(env, demo_attrs: dict) -> int:
+    """Reset ``env`` for replaying a demo's ``states``: to its ``init_state_id`` (0 if absent),
+    then the fixture poses of its ``model_file`` (LIBERO places fixtures at random at every reset
+    and keeps them in the model, not in ``states``: a replay in another layout is off by
+    millimetres on drawers and knobs). Returns how many fixture poses were taken from the file."""
+    import mujoco
+
+    env.reset(options={"init_state_id": int(demo_attrs.get("init_state_id", 0))})
+    model_xml = demo_attrs.get("model_file")
+    if isinstance(model_xml, bytes):
+        model_xml = model_xml.decode()
+    if not model_xml:
+        return 0
+    model = env.sim.model._model
+    poses = fixture_poses(str(model_xml))
+    n = 0
+    for name, (pos, quat) in poses.items():
+        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if b > 0 and model.body_parentid[b] == 0 and model.body_jntnum[b] == 0:
+            model.body_pos[b], model.body_quat[b] = pos, quat / np.linalg.norm(quat)
+            n += 1
+    env.sim.forward()
+    return n
+
+
 # ---------------------------------------------------------------- upstream stage detection
 
 
@@ -287,11 +334,24 @@ def _runs(mask: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), ends.tolist(), strict=True))
 
 
+def first_contact_step(track: Track) -> int:
+    """First step of the first gripper contact run (``CONTACT_MIN_STEPS`` long) on any movable
+    body; the demo's length when the gripper never touches one."""
+    starts = [
+        r[0]
+        for b in range(track.contact.shape[1])
+        for r in _runs(track.contact[:, b], 2)
+        if r[1] - r[0] + 1 >= CONTACT_MIN_STEPS
+    ]
+    return min(starts, default=len(track.contact))
+
+
 def detect_stages(track: Track) -> list[Stage]:
     """Stages of a demo without expert metadata, from object motion and gripper contact.
 
-    A motion event is a run of steps in which a movable body moves (> 1 mm/step) and travels at
-    least ``MIN_OBJECT_TRAVEL_M``; a touch event is a contact run on a body that does not travel
+    Motion before the gripper's first contact is settling (objects of an upstream init state
+    dropping onto the table) and is ignored. A motion event is a run of steps in which a movable
+    body moves (> 1 mm/step) and travels at least ``MIN_OBJECT_TRAVEL_M``; a touch event is a contact run on a body that does not travel
     (a button). Where events of different bodies overlap, the one the gripper touches wins, then
     the one that travels further (a bowl carried onto a plate nudges the plate). Stage k ends where
     its event ends; the last stage runs to the end of the demo.
@@ -299,6 +359,13 @@ def detect_stages(track: Track) -> list[Stage]:
     T, B = track.contact.shape
     speed = np.zeros((T, B))
     speed[1:] = np.linalg.norm(np.diff(track.centroid, axis=0), axis=2)
+    total_speed = speed.sum(axis=0)
+    # Upstream init states hold objects a few cm in the air: until the gripper first touches
+    # something, whatever moves is falling onto the table (settling), not being manipulated.
+    # (A demo whose gripper never touches anything gives no such boundary: motion alone decides.)
+    first_touch = first_contact_step(track)
+    if first_touch < T:
+        speed[:first_touch] = 0.0
     events = []  # (start, end, body index, travel, touched)
     for b in range(B):
         contact_runs = [
@@ -336,7 +403,7 @@ def detect_stages(track: Track) -> list[Stage]:
     kept = merged
     if not kept:
         # Nothing moved and nothing was touched: one stage on whatever moved most.
-        b = int(np.argmax(speed.sum(axis=0)))
+        b = int(np.argmax(total_speed))
         kept = [(0, T - 1, b, 0.0, False)]
     stages = []
     for s, e, b, travel, _touched in kept:
@@ -363,6 +430,9 @@ class DemoLabels:
     stages: list[Stage]
     # query step -> (pixel path the trace was made from, fallback?) for the checks
     query_paths: dict[int, tuple[np.ndarray, bool]] = field(default_factory=dict, repr=False)
+    # stage -> pixel position where its object comes to rest: at the end of the last stage of an
+    # unbroken run of stages on that object (a stage cut short ends far from it)
+    rest_px: dict[int, np.ndarray] = field(default_factory=dict, repr=False)
 
 
 def query_steps_of(num_steps: int, requery_every: int | None) -> np.ndarray:
@@ -424,6 +494,12 @@ def label_track(
             traces[q == qs] = tr
             fb[q == qs] = f
         out[tag] = (traces, q.astype(np.int32), fb)
+    rest_px = {}
+    for s in range(len(stages)):
+        last = s
+        while last + 1 < len(stages) and cols[last + 1] == cols[s]:
+            last += 1
+        rest_px[s] = point_xy[min(stages[last].end, T) - 1, cols[s]]
     return DemoLabels(
         trace_requery=out["requery"][0],
         query_step_requery=out["requery"][1],
@@ -434,6 +510,7 @@ def label_track(
         fallback_once=out["once"][2],
         stages=stages,
         query_paths=paths,
+        rest_px=rest_px,
     )
 
 
@@ -499,13 +576,19 @@ def goal_targets_from_problem(robosuite_env, model) -> dict[str, str]:
 # ---------------------------------------------------------------- checks that can fail
 
 
+CHECK_NAMES = ("arc_length", "start_on_object", "end_on_goal", "stage_length", "end_at_rest")
+# A stage shorter than this (steps; 0.5 s at 20 Hz) is no manipulation: a grasp, carry and
+# release take dozens of steps. Settling mistaken for a stage is a few steps long.
+MIN_STAGE_STEPS = 10
+
+
 @dataclass
 class LabelCheck:
     """One check of one query's trace; ``passed`` is None when the check does not apply."""
 
     demo: str
     query_step: int
-    name: str  # "arc_length", "start_on_object", "end_on_goal"
+    name: str  # one of CHECK_NAMES
     passed: bool | None
     detail: str
 
@@ -584,11 +667,18 @@ def check_demo(
     mask and the last point on the goal region for the first query of each stage (later queries
     can have the object hidden in the gripper). The goal region is the stage target's mask in the
     query frame, or, without a target (open a drawer, turn a knob), the part's mask where its path
-    ends. Leaves ``env`` in the state of the last checked step."""
+    ends. Also per stage: at least ``MIN_STAGE_STEPS`` long, and the first query's trace ending
+    within ``2 * tol_px`` of where the stage's object comes to rest (``DemoLabels.rest_px``; not
+    for gripper-path fallbacks). Leaves ``env`` in the state of the last checked step."""
     model = env.sim.model._model
     cam = env.camera_model(camera)
     size = (cam.height, cam.width)
     out = []
+    for s, st in enumerate(labels.stages):
+        n = st.end - st.start
+        ok = n >= MIN_STAGE_STEPS
+        detail = f"stage {s} ({st.object}) spans {n} steps [{st.start}, {st.end})"
+        out.append(LabelCheck(demo, st.start, "stage_length", ok, detail))
     for q, (path, _) in sorted(labels.query_paths.items()):
         ok, detail = check_arc_length(path, labels.trace_requery[q], size)
         out.append(LabelCheck(demo, q, "arc_length", ok, detail))
@@ -605,6 +695,13 @@ def check_demo(
         part = resolve_body(model, stage.object)
         env.sim.set_state_from_flattened(states[q])
         env.sim.forward()
+        if fallback:
+            out.append(LabelCheck(demo, q, "end_at_rest", None, "gripper path (fallback)"))
+        else:
+            dist = float(np.linalg.norm(trace_px[-1] - labels.rest_px[s]))
+            ok = dist <= 2 * tol_px
+            detail = f"{dist:.1f} px from where {stage.object} comes to rest"
+            out.append(LabelCheck(demo, q, "end_at_rest", ok, detail))
         start_geoms = gripper if fallback else subtree_geoms(model, part)
         start_mask = body_mask(env, start_geoms, camera)
         if fallback:  # the grip point sits between the open fingers: the gripper's hull counts
@@ -808,7 +905,7 @@ def label_file(
                     stages = None
                     if ATTR_STAGES in demo_attrs:
                         stages = stages_from_attr(demo_attrs[ATTR_STAGES], len(states), where)
-                    env.reset(options={"init_state_id": int(demo_attrs.get("init_state_id", 0))})
+                    reset_to_demo(env, demo_attrs)
                     try:
                         labels = label_demo(
                             env.sim,
@@ -864,7 +961,7 @@ def demo_files(cfg: LabelConfig) -> list[Path]:
 
 def summarize_checks(checks: list[LabelCheck]) -> str:
     lines = []
-    for name in ("arc_length", "start_on_object", "end_on_goal"):
+    for name in CHECK_NAMES:
         got = [c for c in checks if c.name == name]
         passed = sum(c.passed is True for c in got)
         skipped = sum(c.passed is None for c in got)
