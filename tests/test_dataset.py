@@ -62,6 +62,10 @@ def test_raw_upstream_files_become_upright_and_are_resized(files, dataset, tmp_p
     with DemoFileReader(raw_files[0]) as r:
         assert r.image_convention == "raw"
     raw = DemoDataset(raw_files, image_size=64, requery_every=15, progress=False)
+    # Upstream files were rendered by upstream LIBERO: a checkpoint must say so, whatever the
+    # config's data.render_profile (the profile of data the project would generate) is.
+    assert raw.source_info["render_profile"] == "libero"
+    assert dataset.source_info["render_profile"] == "fast"
     np.testing.assert_array_equal(raw.images["agentview"], dataset.images["agentview"])
     small = DemoDataset(files, image_size=32, requery_every=15, progress=False)
     assert small.images["agentview"].shape == (len(dataset), 32, 32, 3)

@@ -186,6 +186,15 @@ class DemoFileReader:
         return str(self.data_attrs.get(ATTR_CONVENTION, "raw"))
 
     @property
+    def render_profile(self) -> str | None:
+        """The render profile of the frames: ours record it; upstream files are rendered by
+        upstream LIBERO itself (the ``libero`` profile). None for one of ours without it."""
+        if ATTR_CONVENTION not in self.data_attrs:
+            return "libero"
+        profile = self.data_attrs.get("tracepolicy_render_profile")
+        return None if profile is None else str(profile)
+
+    @property
     def image_keys(self) -> list[str]:
         obs = self._data[self.demo_keys[0]]["obs"]
         return [k for k in obs if obs[k].ndim == 4 and obs[k].dtype == np.uint8]

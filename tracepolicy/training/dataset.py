@@ -147,7 +147,7 @@ class DemoDataset:
                     self.source_info = {
                         "resolution": list(obs0[CAMERA_HDF5_KEYS[self.cameras[0]]].shape[1:3]),
                         "image_convention": reader.image_convention,
-                        "render_profile": reader.data_attrs.get("tracepolicy_render_profile"),
+                        "render_profile": reader.render_profile,
                     }
                 plan.append((path, keys, [reader.demo_length(k) for k in keys]))
         return plan
