@@ -182,3 +182,60 @@ def test_replay_takes_the_fixture_layout_of_the_files_model(upstream):
     assert reset_to_demo(env, attrs) > 0
     for name, pos in upstream["fixtures"].items():
         np.testing.assert_allclose(data.xpos[model.body(name).id], pos, atol=1e-5, err_msg=name)
+
+
+def test_lerobot_labels_from_the_gripper_match_the_replay_labels(upstream, tmp_path, capsys):
+    """The demo exported like the public LeRobot sets (rot180, 256 px, fps 10, no sim states),
+    labelled from its state and gripper command, against the replay labels exported with it."""
+    from tracepolicy.data.__main__ import main
+    from tracepolicy.training.lerobot_io import (
+        LeRobotLiberoDataset,
+        export_lerobot,
+        trace_pixel_errors,
+    )
+
+    label_file(upstream["path"], progress=False, env=upstream["env"])
+    root = export_lerobot(
+        [upstream["path"]],
+        "local/upstream_like",
+        tmp_path / "lerobot",
+        fps=10,
+        cameras=("agentview",),
+        image_size=256,
+        progress=False,
+    )
+    out = root / "from_state.hdf5"
+    args = [f"root={root}", "repo_id=local/upstream_like", f"out={out}"]
+    assert main(["label-lerobot", *args, f"reference={root / 'traces.hdf5'}"]) == 0
+    assert f"| {SUITE} | 1 | " in capsys.readouterr().out  # the pixel-error table
+    with pytest.raises(FileExistsError, match="force=true"):
+        main(["label-lerobot", *args])
+    demo, T = upstream["demo"], upstream["demo"].num_samples
+    cam = upstream["env"].camera_model("agentview")
+    with h5py.File(out, "r") as f:
+        assert f.attrs["image_convention"] == "upright" and f.attrs["requery_every"] == 15
+        assert list(json.loads(f.attrs["camera_models"])) == [f"{SUITE}/{TASK_ID}"]
+        g = f["episode_000000"]
+        stages = json.loads(g.attrs["stages"])
+        once = g["trace_once"][()]
+        assert g["trace_requery"].shape == (T, 8, 2) and not g["fallback"][()].any()
+    # The missed first grasp (the gripper closes on nothing and opens again) is no stage.
+    closed = np.flatnonzero(demo.actions[:, 6] > 0)
+    assert len(stages) == 1 and stages[0]["start"] > closed[0], (stages, closed[:3])
+    # The single query's trace ends where the fingers let go, projected with the scene camera.
+    grip_end = cam.project(demo.obs["ee_pos"][-1]).xy
+    np.testing.assert_allclose(once[0, -1] * RES, grip_end, atol=0.5)
+    # Against the replay labels: off by where the rim was held (the bowl's centre is ~4.5 cm
+    # from the fingers), never mirrored or flipped (that would be tens of pixels).
+    errors = trace_pixel_errors(root / "traces.hdf5", out)[SUITE]
+    assert errors["trace_requery"]["median_px"] < 10 and errors["trace_once"]["median_px"] < 10
+    ds = LeRobotLiberoDataset(
+        "local/upstream_like",
+        root=root,
+        cameras=("agentview",),
+        traces_path=out,
+        requery_every=15,
+        image_size=64,
+        progress=False,
+    )
+    assert ds.trace_valid.all() and len(ds) == T

@@ -74,3 +74,58 @@ def test_missing_trace_sidecar_is_a_clear_error(exported, tmp_path):
         LeRobotLiberoDataset(
             "local/tiny_libero", root=root, traces_path=tmp_path / "none.hdf5", progress=False
         )
+
+
+@pytest.mark.parametrize(
+    "names",
+    [
+        {},  # HuggingFaceVLA/libero: observation.images.image / image2
+        {"robot0_eye_in_hand": "observation.images.wrist_image"},  # lerobot/libero_*_image
+        {  # openpi-style conversions
+            "agentview": "image",
+            "robot0_eye_in_hand": "wrist_image",
+            "state": "state",
+            "action": "actions",
+        },
+    ],
+    ids=["image2", "wrist_image", "openpi"],
+)
+def test_public_set_conventions_rot180_256px_10fps_are_read(names, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    files = write_tiny_suite(
+        tmp_path / "demos", tasks=(0,), demos_per_task=2, lengths=(12, 17), size=32
+    )
+    root = export_lerobot(
+        files,
+        "local/public_like",
+        tmp_path / "lerobot",
+        fps=10,
+        image_size=256,
+        feature_names=names,
+        progress=False,
+    )
+    meta = LeRobotDatasetMetadata("local/public_like", root=root)
+    wrist = names.get("robot0_eye_in_hand", "observation.images.image2")
+    assert meta.fps == 10 and tuple(meta.features[wrist]["shape"]) == (256, 256, 3)
+    assert names.get("state", "observation.state") in meta.features
+    ours = DemoDataset(files, image_size=32, requery_every=15, progress=False)
+    lr = LeRobotLiberoDataset(
+        "local/public_like", root=root, image_size=32, requery_every=15, progress=False
+    )
+    assert lr.camera_keys["robot0_eye_in_hand"] == wrist
+    idx = np.arange(len(ours))
+    a, b = ours.get_batch(idx), lr.get_batch(idx)
+    for key in ("images.agentview", "images.robot0_eye_in_hand"):
+        # Up to 256 and back down: the same upright frame up to resampling, never mirrored.
+        diff = np.abs(a[key].numpy().astype(int) - b[key].numpy().astype(int))
+        mirrored = np.abs(a[key].numpy().astype(int) - b[key].numpy()[..., ::-1, :].astype(int))
+        assert diff.mean() < 3 and mirrored.mean() > 3 * diff.mean(), key
+    for key in ("state", "action", "trace"):
+        np.testing.assert_allclose(a[key].numpy(), b[key].numpy(), atol=1e-6, err_msg=key)
+
+
+def test_unknown_feature_names_are_named(tmp_path):
+    files = write_tiny_suite(tmp_path / "demos", tasks=(0,), demos_per_task=1, size=32)
+    with pytest.raises(ValueError, match="unknown keys \\['wrist'\\]"):
+        export_lerobot(files, "local/x", tmp_path / "out", feature_names={"wrist": "w"})

@@ -1,6 +1,7 @@
-"""``python -m tracepolicy.data <command> key=value ...``: generate, label, contact-sheet.
+"""``python -m tracepolicy.data <command> key=value ...``: generate, label, label-lerobot, contact-sheet.
 
-Each command lives in its own module with a ``main(argv)``; imports are lazy so ``--help`` is instant.
+Each command is a ``main(argv)`` of its own module (or ``module:function``); imports are lazy so
+``--help`` is instant.
 """
 
 import importlib
@@ -11,6 +12,10 @@ from tracepolicy.errors import report_user_errors
 COMMANDS = {
     "generate": ("tracepolicy.data.generate", "make demonstrations with the scripted experts"),
     "label": ("tracepolicy.data.labels", "write ground-truth trace labels for demo files"),
+    "label-lerobot": (
+        "tracepolicy.training.lerobot_io:label_main",
+        "trace labels for a LeRobot dataset from its end-effector path and gripper events",
+    ),
     "contact-sheet": (
         "tracepolicy.data.contact_sheet",
         "draw first frames with their traces into a PNG",
@@ -31,8 +36,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\nunknown command {argv[0]!r}", file=sys.stderr)
             return 2
         return 0
-    module = importlib.import_module(COMMANDS[argv[0]][0])
-    return module.main(argv[1:]) or 0
+    module_name, _, function = COMMANDS[argv[0]][0].partition(":")
+    module = importlib.import_module(module_name)
+    return getattr(module, function or "main")(argv[1:]) or 0
 
 
 if __name__ == "__main__":

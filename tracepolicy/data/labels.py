@@ -514,6 +514,51 @@ def label_track(
     )
 
 
+def grasp_runs(grip: np.ndarray, closed: np.ndarray) -> list[tuple[int, int]]:
+    """(grasp, release) half-open step ranges in which the gripper is commanded closed (runs
+    split by at most 2 open steps are one) and the grip point travels at least
+    ``MIN_OBJECT_TRAVEL_M``: a grasp that carries nothing (a miss, then a regrasp) stays put."""
+    out = []
+    for s, e in _runs(np.asarray(closed, bool), 2):
+        travel = np.linalg.norm(np.diff(grip[s : e + 1], axis=0), axis=1).sum()
+        if e - s + 1 >= CONTACT_MIN_STEPS and travel >= MIN_OBJECT_TRAVEL_M:
+            out.append((s, e + 1))
+    return out
+
+
+def label_gripper_path(
+    grip: np.ndarray,
+    closed: np.ndarray,
+    camera,
+    requery_every: int = DEFAULT_REQUERY_EVERY,
+) -> DemoLabels:
+    """Labels from the gripper alone (no simulator states): each grasp-to-release run is a stage
+    whose object rests where the fingers close on it, follows them, and rests where they open.
+    ``grip`` (T, 3) world positions of the grip point (robosuite's ``robot0_eef_pos``),
+    ``closed`` (T,) the gripper command (LIBERO: action[6] > 0). The same schedule as
+    ``label_demo``; the tracked point is the grip point, not the object's centre, so the trace
+    is offset by where the object was held (and wrong where the object does not follow the
+    fingers: pushes, knobs, doors). Without any grasp that carries something the trace is the
+    gripper's path (``fallback`` set)."""
+    grip = np.asarray(grip, dtype=np.float64)
+    T = len(grip)
+    grasps = grasp_runs(grip, closed)
+    runs = grasps or [(0, T)]
+    steps = np.arange(T)
+    # One stand-in body per grasp: at rest, then carried, then at rest again.
+    point = np.stack([grip[np.clip(steps, s, e - 1)] for s, e in runs], axis=1)
+    contact = np.stack([(steps >= s) & (steps < e) for s, e in runs], axis=1)
+    names = [f"grasp_{k}" for k in range(len(runs))]
+    track = Track(list(range(len(runs))), names, point, point, grip, contact)
+    stages = [Stage("grasp", n, None, s, e) for n, (s, e) in zip(names, runs, strict=True)]
+    stages[-1].end = T
+    labels = label_track(track, camera, stages, track.bodies, requery_every)
+    if not grasps:
+        labels.fallback[:] = labels.fallback_once[:] = True
+        labels.stages[0].kind = "no_grasp"
+    return labels
+
+
 def label_demo(
     sim,
     camera,
@@ -796,7 +841,8 @@ def _attrs_match(f: h5py.File, attrs: dict) -> bool:
     return True
 
 
-def _write_group(f: h5py.File, key: str, labels: DemoLabels) -> None:
+def write_labels_group(f: h5py.File, key: str, labels: DemoLabels) -> None:
+    """One demo's (or episode's) labels as group ``key`` of an open sidecar, ``complete`` last."""
     if key in f:
         del f[key]
     g = f.create_group(key)
@@ -919,7 +965,7 @@ def label_file(
                         raise LabelError(f"{where}: {e}") from e
                     if check:
                         checks += check_demo(env, states, labels, key, tol_px)
-                    _write_group(f, key, labels)
+                    write_labels_group(f, key, labels)
                     f.flush()
             os.replace(partial, sidecar)
         finally:

@@ -20,11 +20,13 @@ import os
 import shutil
 import tempfile
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 import torch
+from omegaconf import MISSING
 
 from tracepolicy.data.hdf5 import DemoFileReader
 from tracepolicy.images import from_upright, to_upright
@@ -40,15 +42,40 @@ from tracepolicy.training.dataset import (
     trace_key,
 )
 
-# The public LIBERO sets' feature names (HuggingFaceVLA/libero, lerobot/libero*).
+# The public LIBERO sets' feature names: HuggingFaceVLA/libero names the wrist camera ``image2``,
+# lerobot/libero_*_image and the IPEC-COMMUNITY sets ``wrist_image``; openpi-style conversions
+# drop the ``observation.`` prefixes and say ``actions``. The first name of each is what we write.
 LEROBOT_CAMERAS = {
     "agentview": "observation.images.image",
     "robot0_eye_in_hand": "observation.images.image2",
 }
-WRIST_ALTERNATIVES = ("observation.images.image2", "observation.images.wrist_image")
+FEATURE_ALTERNATIVES = {
+    "agentview": ("observation.images.image", "image"),
+    "robot0_eye_in_hand": (
+        "observation.images.image2",
+        "observation.images.wrist_image",
+        "wrist_image",
+    ),
+    "state": ("observation.state", "state"),
+    "action": ("action", "actions"),
+}
 STATE_FEATURE, ACTION_FEATURE = "observation.state", "action"
 LEROBOT_CONVENTION = "rot180"
 TRACES_FILE = "traces.hdf5"
+
+
+def feature_name(meta, what: str) -> str:
+    """The dataset's feature for ``what`` (a camera, ``state`` or ``action``) among the names the
+    public LIBERO sets use (``FEATURE_ALTERNATIVES``)."""
+    names = FEATURE_ALTERNATIVES.get(what, (what,))
+    for name in names:
+        if name in meta.features:
+            return name
+    kind = f"image feature for camera {what!r}" if what not in ("state", "action") else what
+    raise KeyError(
+        f"LeRobot dataset {meta.repo_id}: no {kind} (tried {list(names)}; "
+        f"features: {sorted(meta.features)})"
+    )
 
 
 def _episode_group(episode_index: int) -> str:
@@ -82,6 +109,8 @@ class LeRobotLiberoDataset:
 
         meta = LeRobotDatasetMetadata(repo_id, root=root)
         self.camera_keys = {cam: self._camera_feature(meta, cam) for cam in cameras}
+        self.state_key = feature_name(meta, "state")
+        self.action_key = feature_name(meta, "action")
         episodes = self._select_episodes(meta, instructions)
         self.fps = int(meta.fps)
         window = {
@@ -89,8 +118,8 @@ class LeRobotLiberoDataset:
                 key: [(k - n_obs_steps + 1) / self.fps for k in range(n_obs_steps)]
                 for key in self.camera_keys.values()
             },
-            STATE_FEATURE: [(k - n_obs_steps + 1) / self.fps for k in range(n_obs_steps)],
-            ACTION_FEATURE: [(k - n_obs_steps + 1) / self.fps for k in range(horizon)],
+            self.state_key: [(k - n_obs_steps + 1) / self.fps for k in range(n_obs_steps)],
+            self.action_key: [(k - n_obs_steps + 1) / self.fps for k in range(horizon)],
         }
         self.lerobot = LeRobotDataset(
             repo_id, root=root, episodes=episodes, delta_timestamps=window
@@ -103,12 +132,12 @@ class LeRobotLiberoDataset:
         self.trace_key = trace_key(requery_every)
 
         columns = self.lerobot.hf_dataset.select_columns(
-            ["episode_index", "frame_index", "task_index", ACTION_FEATURE, STATE_FEATURE]
+            ["episode_index", "frame_index", "task_index", self.action_key, self.state_key]
         ).with_format("numpy")
         self.episode_index = np.asarray(columns["episode_index"], dtype=np.int64)
         self.frame_index = np.asarray(columns["frame_index"], dtype=np.int64)
-        self._actions = np.stack(columns[ACTION_FEATURE]).astype(np.float32)
-        self._states = np.stack(columns[STATE_FEATURE]).astype(np.float32)
+        self._actions = np.stack(columns[self.action_key]).astype(np.float32)
+        self._states = np.stack(columns[self.state_key]).astype(np.float32)
         task_of = {
             int(i): t for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)
         }
@@ -127,16 +156,7 @@ class LeRobotLiberoDataset:
     # -- setup ----------------------------------------------------------------------------------
     @staticmethod
     def _camera_feature(meta, cam: str) -> str:
-        names = [LEROBOT_CAMERAS.get(cam)] + (
-            list(WRIST_ALTERNATIVES) if cam == "robot0_eye_in_hand" else []
-        )
-        for name in names:
-            if name in meta.features:
-                return name
-        raise KeyError(
-            f"LeRobot dataset {meta.repo_id}: no image feature for camera {cam!r} (tried {names}; "
-            f"features: {sorted(meta.features)})"
-        )
+        return feature_name(meta, cam)
 
     @staticmethod
     def _select_episodes(meta, instructions: Sequence[str] | None) -> list[int] | None:
@@ -229,9 +249,9 @@ class LeRobotLiberoDataset:
             for cam, key in self.camera_keys.items()
         }
         batch.update(
-            state=torch.stack([it[STATE_FEATURE] for it in items]).float(),
-            action=torch.stack([it[ACTION_FEATURE] for it in items]).float(),
-            action_is_pad=torch.stack([it[f"{ACTION_FEATURE}_is_pad"] for it in items]),
+            state=torch.stack([it[self.state_key] for it in items]).float(),
+            action=torch.stack([it[self.action_key] for it in items]).float(),
+            action_is_pad=torch.stack([it[f"{self.action_key}_is_pad"] for it in items]),
             trace=torch.from_numpy(np.ascontiguousarray(trace)),
             trace_valid=torch.from_numpy(np.ascontiguousarray(valid)),
             instruction=[it["task"] for it in items],
@@ -250,11 +270,16 @@ def export_lerobot(
     cameras: Sequence[str] = ("agentview", "robot0_eye_in_hand"),
     use_videos: bool = False,
     progress: bool = True,
+    image_size: int | None = None,
+    feature_names: dict[str, str] | None = None,
 ) -> Path:
     """Write demo files (+ their trace sidecars, when present) as a LeRobot dataset at ``root``.
 
     Images are stored 180°-rotated like the public LIBERO sets; the folder appears atomically.
-    ``fps=20`` records the true control rate (the public sets say 10).
+    ``fps=20`` records the true control rate (the public sets say 10). ``image_size`` resizes
+    the frames (the public sets: 256); ``feature_names`` renames features, keyed by camera,
+    ``state`` or ``action`` (e.g. ``{"robot0_eye_in_hand": "observation.images.wrist_image"}``,
+    another public variant; see ``FEATURE_ALTERNATIVES``).
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm.auto import tqdm
@@ -262,25 +287,35 @@ def export_lerobot(
     root = Path(root)
     if root.exists():
         raise FileExistsError(f"{root} exists: export_lerobot writes a new dataset folder")
+    defaults = {**LEROBOT_CAMERAS, "state": STATE_FEATURE, "action": ACTION_FEATURE}
+    unknown = set(feature_names or {}) - set(defaults)
+    if unknown:
+        raise ValueError(
+            f"feature_names: unknown keys {sorted(unknown)}; expected {sorted(defaults)}"
+        )
+    names = {k: (feature_names or {}).get(k, v) for k, v in defaults.items()}
     readers = [DemoFileReader(f) for f in files]
     try:
         first = readers[0].demo(
             readers[0].demo_keys[0], obs_keys=[CAMERA_HDF5_KEYS[c] for c in cameras]
         )
+        shapes = {cam: tuple(first.obs[CAMERA_HDF5_KEYS[cam]].shape[1:]) for cam in cameras}
+        if image_size:
+            shapes = {cam: (int(image_size), int(image_size), 3) for cam in cameras}
         features = {
-            LEROBOT_CAMERAS[cam]: {
+            names[cam]: {
                 "dtype": "video" if use_videos else "image",
-                "shape": tuple(first.obs[CAMERA_HDF5_KEYS[cam]].shape[1:]),
+                "shape": shapes[cam],
                 "names": ["height", "width", "channel"],
             }
             for cam in cameras
         }
-        features[STATE_FEATURE] = {
+        features[names["state"]] = {
             "dtype": "float32",
             "shape": (8,),
             "names": ["x", "y", "z", "ax", "ay", "az", "g0", "g1"],
         }
-        features[ACTION_FEATURE] = {
+        features[names["action"]] = {
             "dtype": "float32",
             "shape": (7,),
             "names": ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"],
@@ -325,15 +360,17 @@ def export_lerobot(
                             )
                             for cam in cameras
                         }
+                        if image_size:
+                            images = {c: resize_frames(v, image_size) for c, v in images.items()}
                         state = np.concatenate([demo.obs[k] for k in STATE_KEYS], axis=1).astype(
                             np.float32
                         )
                         for t in range(demo.num_samples):
-                            frame = {LEROBOT_CAMERAS[cam]: images[cam][t] for cam in cameras}
+                            frame = {names[cam]: images[cam][t] for cam in cameras}
                             frame.update(
                                 {
-                                    STATE_FEATURE: state[t],
-                                    ACTION_FEATURE: demo.actions[t].astype(np.float32),
+                                    names["state"]: state[t],
+                                    names["action"]: demo.actions[t].astype(np.float32),
                                     "task": instruction,
                                 }
                             )
@@ -343,6 +380,7 @@ def export_lerobot(
                             g = traces_out.create_group(_episode_group(episode))
                             for name in labels[key]:
                                 g[name] = labels[key][name][()]
+                            g.attrs.update(labels[key].attrs)
                         episode += 1
                         bar.update(1)
                     if labels is not None:
@@ -357,6 +395,201 @@ def export_lerobot(
         for r in readers:
             r.close()
     return root
+
+
+# ---------------------------------------------------------------- labels without sim states
+
+
+def task_of_instruction(instruction: str, suite: str | None = None) -> tuple[str, int]:
+    """(suite, task id) whose instruction is ``instruction`` (first suite in ``SUITES`` order)."""
+    from tracepolicy.envs.libero.suites import SUITES, _benchmark
+
+    wanted = _normalise_instruction(instruction)
+    for name in [suite] if suite else SUITES:
+        bench = _benchmark(name)
+        for i in range(bench.n_tasks):
+            if _normalise_instruction(bench.get_task(i).language) == wanted:
+                return name, i
+    raise ValueError(
+        f"no task of {suite or 'the LIBERO suites'} has the instruction {instruction!r}"
+    )
+
+
+_CAMERA_MODELS: dict = {}
+
+
+def scene_camera(suite: str, task_id: int, resolution: int = 128, camera: str = "agentview"):
+    """The task scene's fixed ``camera`` model (LIBERO mounts agentview in the world: one model
+    per scene, whatever the init state)."""
+    key = (suite, task_id, resolution, camera)
+    if key not in _CAMERA_MODELS:
+        from tracepolicy.envs.libero import LiberoEnv
+
+        env = LiberoEnv(
+            suite, task_id, cameras=(camera,), resolution=resolution, render_profile="fast"
+        )
+        try:
+            env.reset(options={"init_state_id": 0})
+            _CAMERA_MODELS[key] = env.camera_model(camera)
+        finally:
+            env.close()
+    return _CAMERA_MODELS[key]
+
+
+def label_lerobot(
+    root: str | os.PathLike,
+    repo_id: str = "lerobot/libero",
+    out: str | os.PathLike | None = None,
+    suite: str | None = None,
+    requery_every: int = 15,
+    resolution: int = 128,
+    force: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Trace labels for a LeRobot LIBERO dataset from what it holds (no simulator states): the
+    grip point from ``observation.state[:3]`` (robosuite's eef position, world frame), grasps
+    from the gripper command (``action[6] > 0`` closes), projected with the agentview camera
+    model of the episode's task scene (found from its instruction). Writes the sidecar the
+    reader reads (``{root}/traces.hdf5`` by default), atomically; each episode group records
+    ``camera_task`` and the file ``camera_models`` (K, world_to_camera per scene)."""
+    import json
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm.auto import tqdm
+
+    from tracepolicy.data.labels import LABELLER_VERSION, label_gripper_path, write_labels_group
+
+    root = Path(root)
+    out = Path(out) if out else root / TRACES_FILE
+    if out.exists() and not force:
+        raise FileExistsError(f"{out} exists (force=true overwrites it, or name another out=)")
+    ds = LeRobotDataset(repo_id, root=root)
+    meta = ds.meta
+    state_key, action_key = feature_name(meta, "state"), feature_name(meta, "action")
+    cols = ds.hf_dataset.select_columns(
+        ["episode_index", "frame_index", "task_index", state_key, action_key]
+    ).with_format("numpy")
+    episode = np.asarray(cols["episode_index"], dtype=np.int64)
+    frame = np.asarray(cols["frame_index"], dtype=np.int64)
+    task_index = np.asarray(cols["task_index"], dtype=np.int64)
+    state = np.stack(cols[state_key]).astype(np.float64)
+    action = np.stack(cols[action_key]).astype(np.float64)
+    task_of = {int(i): t for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
+    if state.shape[1] < 3 or action.shape[1] != 7:
+        raise ValueError(
+            f"{root}: '{state_key}' is {state.shape[1]}-D and '{action_key}' "
+            f"{action.shape[1]}-D; expected eef position first and 7-D LIBERO actions"
+        )
+    partial = out.with_name(out.name + ".partial")
+    cameras = {}
+    with h5py.File(partial, "w") as f:
+        f.attrs.update(
+            camera="agentview",
+            image_convention="upright",
+            coords="normalized_xy",
+            requery_every=int(requery_every),
+            resolution=np.asarray([resolution, resolution], dtype=np.int64),
+            labeller="gripper_path",
+            labeller_version=LABELLER_VERSION,
+            source_file=str(root),
+        )
+        for ep in tqdm(np.unique(episode), desc="label episodes", disable=not progress):
+            rows = np.flatnonzero(episode == ep)
+            rows = rows[np.argsort(frame[rows])]
+            if not np.array_equal(frame[rows], np.arange(len(rows))):
+                raise ValueError(f"{root}: episode {ep} has frame indices other than 0..T-1")
+            instruction = task_of[int(task_index[rows[0]])]
+            scene = task_of_instruction(instruction, suite)
+            cam = scene_camera(*scene, resolution=resolution)
+            cameras[f"{scene[0]}/{scene[1]}"] = {
+                "K": cam.K.tolist(),
+                "world_to_camera": cam.world_to_camera.tolist(),
+            }
+            labels = label_gripper_path(state[rows, :3], action[rows, 6] > 0, cam, requery_every)
+            key = _episode_group(ep)
+            write_labels_group(f, key, labels)
+            f[key].attrs["camera_task"] = f"{scene[0]}/{scene[1]}"
+        f.attrs["camera_models"] = json.dumps(cameras)
+    os.replace(partial, out)
+    return out
+
+
+def trace_pixel_errors(
+    reference: str | os.PathLike, candidate: str | os.PathLike, resolution: int = 128
+) -> dict[str, dict[str, dict[str, float]]]:
+    """Per suite and schedule (``trace_requery``, ``trace_once``): median and 90th percentile over
+    frames of the mean distance (pixels at ``resolution``) between the 8 points of two sidecars'
+    traces; the suite of an episode is the candidate's ``camera_task``."""
+    errors: dict[tuple[str, str], list[np.ndarray]] = {}
+    with h5py.File(reference, "r") as ref, h5py.File(candidate, "r") as cand:
+        for key in sorted(k for k in cand if k.startswith("episode_")):
+            if key not in ref:
+                raise KeyError(f"{reference}: no '{key}' (the candidate {candidate} has one)")
+            task = cand[key].attrs.get("camera_task", "unknown/0")
+            suite = (task.decode() if isinstance(task, bytes) else str(task)).split("/")[0]
+            for name in ("trace_requery", "trace_once"):
+                a, b = ref[key][name][()], cand[key][name][()]
+                if a.shape != b.shape:
+                    raise ValueError(f"'{key}/{name}': {a.shape} in {reference}, {b.shape} here")
+                d = np.linalg.norm((a - b) * resolution, axis=-1).mean(axis=-1)
+                errors.setdefault((suite, name), []).append(d)
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for (suite, name), parts in sorted(errors.items()):
+        d = np.concatenate(parts)
+        out.setdefault(suite, {})[name] = {
+            "median_px": float(np.median(d)),
+            "p90_px": float(np.percentile(d, 90)),
+            "frames": int(len(d)),
+            "episodes": len(parts),
+        }
+    return out
+
+
+def error_table(errors: dict, resolution: int = 128) -> str:
+    lines = [
+        f"| suite | episodes | frames | re-query median / p90 px | single query median / p90 px"
+        f" (at {resolution} px) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for suite, e in errors.items():
+        r, o = e["trace_requery"], e["trace_once"]
+        lines.append(
+            f"| {suite} | {r['episodes']} | {r['frames']} | {r['median_px']:.1f} / "
+            f"{r['p90_px']:.1f} | {o['median_px']:.1f} / {o['p90_px']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+@dataclass
+class LabelLeRobotConfig:
+    """``python -m tracepolicy.data label-lerobot root=<LeRobot dataset folder> ...``: trace labels
+    from the end-effector path and gripper events (for LeRobot sets, which hold no sim states)."""
+
+    root: str = MISSING
+    repo_id: str = "lerobot/libero"
+    out: str | None = None  # default: {root}/traces.hdf5, which the reader reads
+    suite: str | None = None  # look instructions up in this suite only
+    requery_every: int = 15
+    resolution: int = 128
+    force: bool = False  # overwrite an existing out
+    reference: str | None = None  # another sidecar of the same episodes: print the pixel errors
+
+
+def label_main(argv: list[str] | None = None) -> int:
+    from tracepolicy.data.cli_args import help_text, parse_key_values, wants_help
+
+    argv = list(argv or [])
+    if wants_help(argv):
+        print(help_text("label-lerobot", LabelLeRobotConfig.__doc__, LabelLeRobotConfig))
+        return 0
+    cfg = parse_key_values("label-lerobot", LabelLeRobotConfig, argv)
+    out = label_lerobot(
+        cfg.root, cfg.repo_id, cfg.out, cfg.suite, cfg.requery_every, cfg.resolution, cfg.force
+    )
+    print(f"{cfg.root} -> {out}")
+    if cfg.reference:
+        print(error_table(trace_pixel_errors(cfg.reference, out, cfg.resolution), cfg.resolution))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
