@@ -74,6 +74,15 @@ def test_missing_trace_sidecar_is_a_clear_error(exported, tmp_path):
         LeRobotLiberoDataset(
             "local/tiny_libero", root=root, traces_path=tmp_path / "none.hdf5", progress=False
         )
+    # Without our sidecar the frames are taken for upstream renders (the public sets are).
+    lr = LeRobotLiberoDataset(
+        "local/tiny_libero",
+        root=root,
+        traces_path=tmp_path / "none.hdf5",
+        require_traces=False,
+        progress=False,
+    )
+    assert lr.source_info["render_profile"] == "libero"
 
 
 @pytest.mark.parametrize(
@@ -114,6 +123,7 @@ def test_public_set_conventions_rot180_256px_10fps_are_read(names, tmp_path):
         "local/public_like", root=root, image_size=32, requery_every=15, progress=False
     )
     assert lr.camera_keys["robot0_eye_in_hand"] == wrist
+    assert lr.source_info["render_profile"] == "fast"  # what the exported files were rendered with
     idx = np.arange(len(ours))
     a, b = ours.get_batch(idx), lr.get_batch(idx)
     for key in ("images.agentview", "images.robot0_eye_in_hand"):

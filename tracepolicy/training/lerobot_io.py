@@ -143,12 +143,14 @@ class LeRobotLiberoDataset:
         }
         self.task_of_frame = [task_of[int(i)] for i in columns["task_index"]]
         self.instructions = list(dict.fromkeys(self.task_of_frame))
+        # The public sets are upstream LIBERO renders; our export records its files' profile.
+        self.render_profile = "libero"
         self.trace, self.trace_valid = self._load_traces(traces_path, root, require_traces)
         shape = meta.features[self.camera_keys[self.cameras[0]]]["shape"]
         self.source_info = {
             "resolution": list(shape[:2]) if shape[-1] == 3 else list(shape[1:]),
             "image_convention": image_convention,
-            "render_profile": None,
+            "render_profile": self.render_profile,
             "fps": self.fps,
             "repo_id": repo_id,
         }
@@ -187,6 +189,8 @@ class LeRobotLiberoDataset:
                 )
             return trace, valid
         with h5py.File(path, "r") as f:
+            if "render_profile" in f.attrs:
+                self.render_profile = str(f.attrs["render_profile"])
             for attr, expected in (("image_convention", "upright"), ("coords", "normalized_xy")):
                 got = f.attrs.get(attr)
                 got = got.decode() if isinstance(got, bytes) else got
@@ -342,6 +346,8 @@ def export_lerobot(
                 total=total, desc="export to LeRobot", unit="demo", disable=not progress
             ) as bar:
                 for reader in readers:
+                    if reader.render_profile:
+                        traces_out.attrs["render_profile"] = reader.render_profile
                     instruction = read_instruction(reader)
                     sidecar = trace_sidecar(reader.path)
                     labels = h5py.File(sidecar, "r") if sidecar.is_file() else None
