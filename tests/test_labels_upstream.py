@@ -210,6 +210,8 @@ def test_lerobot_labels_from_the_gripper_match_the_replay_labels(upstream, tmp_p
     assert f"| {SUITE} | 1 | " in capsys.readouterr().out  # the pixel-error table
     with pytest.raises(FileExistsError, match="force=true"):
         main(["label-lerobot", *args])
+    with pytest.raises(ValueError, match="no episode has an instruction of libero_spatial"):
+        main(["label-lerobot", *args, "force=true", "suite=libero_spatial"])
     demo, T = upstream["demo"], upstream["demo"].num_samples
     cam = upstream["env"].camera_model("agentview")
     with h5py.File(out, "r") as f:

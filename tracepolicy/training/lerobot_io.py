@@ -455,7 +455,8 @@ def label_lerobot(
     """Trace labels for a LeRobot LIBERO dataset from what it holds (no simulator states): the
     grip point from ``observation.state[:3]`` (robosuite's eef position, world frame), grasps
     from the gripper command (``action[6] > 0`` closes), projected with the agentview camera
-    model of the episode's task scene (found from its instruction). Writes the sidecar the
+    model of the episode's task scene (found from its instruction; with ``suite``, episodes of
+    other suites are left out, as the reader leaves them out of training). Writes the sidecar the
     reader reads (``{root}/traces.hdf5`` by default), atomically; each episode group records
     ``camera_task`` and the file ``camera_models`` (K, world_to_camera per scene)."""
     import json
@@ -487,7 +488,7 @@ def label_lerobot(
             f"{action.shape[1]}-D; expected eef position first and 7-D LIBERO actions"
         )
     partial = out.with_name(out.name + ".partial")
-    cameras = {}
+    cameras, skipped = {}, 0
     with h5py.File(partial, "w") as f:
         f.attrs.update(
             camera="agentview",
@@ -505,7 +506,13 @@ def label_lerobot(
             if not np.array_equal(frame[rows], np.arange(len(rows))):
                 raise ValueError(f"{root}: episode {ep} has frame indices other than 0..T-1")
             instruction = task_of[int(task_index[rows[0]])]
-            scene = task_of_instruction(instruction, suite)
+            try:
+                scene = task_of_instruction(instruction, suite)
+            except ValueError:
+                if suite is None:
+                    raise
+                skipped += 1  # the public sets mix the suites: label only the one asked for
+                continue
             cam = scene_camera(*scene, resolution=resolution)
             cameras[f"{scene[0]}/{scene[1]}"] = {
                 "K": cam.K.tolist(),
@@ -515,8 +522,12 @@ def label_lerobot(
             key = _episode_group(ep)
             write_labels_group(f, key, labels)
             f[key].attrs["camera_task"] = f"{scene[0]}/{scene[1]}"
+        if not cameras:
+            raise ValueError(f"{root}: no episode has an instruction of {suite}")
         f.attrs["camera_models"] = json.dumps(cameras)
     os.replace(partial, out)
+    if skipped:
+        print(f"label-lerobot: {skipped} episodes of other suites than {suite} left unlabelled")
     return out
 
 
