@@ -212,6 +212,7 @@ def test_lerobot_labels_from_the_gripper_match_the_replay_labels(upstream, tmp_p
         main(["label-lerobot", *args])
     with pytest.raises(ValueError, match="no episode has an instruction of libero_spatial"):
         main(["label-lerobot", *args, "force=true", "suite=libero_spatial"])
+    assert out.is_file() and not out.with_name(out.name + ".partial").exists()
     demo, T = upstream["demo"], upstream["demo"].num_samples
     cam = upstream["env"].camera_model("agentview")
     with h5py.File(out, "r") as f:

@@ -18,6 +18,9 @@ Replays use the task's ``LiberoEnv`` reset to the demo's ``init_state_id`` (0 if
 fixture poses of the demo's ``model_file`` (the fixture layout is a model parameter, not part of
 ``states``; upstream files record theirs only there): ``reset_to_demo``.
 
+Data without simulator states (LeRobot sets) is labelled from the gripper alone
+(``label_gripper_path``: grasp to release, the object taken to follow the fingers).
+
 Output: the sidecar ``{task}_demo.traces.hdf5`` described in docs/ARCHITECTURE.md, written through a
 ``.partial`` file that keeps finished demos, so an interrupted run resumes and the final file
 appears atomically (``os.replace``).
@@ -351,8 +354,8 @@ def detect_stages(track: Track) -> list[Stage]:
 
     Motion before the gripper's first contact is settling (objects of an upstream init state
     dropping onto the table) and is ignored. A motion event is a run of steps in which a movable
-    body moves (> 1 mm/step) and travels at least ``MIN_OBJECT_TRAVEL_M``; a touch event is a contact run on a body that does not travel
-    (a button). Where events of different bodies overlap, the one the gripper touches wins, then
+    body moves (> 1 mm/step) and travels at least ``MIN_OBJECT_TRAVEL_M``; a touch event is a
+    contact run on a body that does not travel (a button). Where events of different bodies overlap, the one the gripper touches wins, then
     the one that travels further (a bowl carried onto a plate nudges the plate). Stage k ends where
     its event ends; the last stage runs to the end of the demo.
     """

@@ -408,13 +408,12 @@ def export_lerobot(
 
 def task_of_instruction(instruction: str, suite: str | None = None) -> tuple[str, int]:
     """(suite, task id) whose instruction is ``instruction`` (first suite in ``SUITES`` order)."""
-    from tracepolicy.envs.libero.suites import SUITES, _benchmark
+    from tracepolicy.envs.libero.suites import SUITES, get_task, n_tasks
 
     wanted = _normalise_instruction(instruction)
     for name in [suite] if suite else SUITES:
-        bench = _benchmark(name)
-        for i in range(bench.n_tasks):
-            if _normalise_instruction(bench.get_task(i).language) == wanted:
+        for i in range(n_tasks(name)):
+            if _normalise_instruction(get_task(name, i).language) == wanted:
                 return name, i
     raise ValueError(
         f"no task of {suite or 'the LIBERO suites'} has the instruction {instruction!r}"
@@ -489,42 +488,48 @@ def label_lerobot(
         )
     partial = out.with_name(out.name + ".partial")
     cameras, skipped = {}, 0
-    with h5py.File(partial, "w") as f:
-        f.attrs.update(
-            camera="agentview",
-            image_convention="upright",
-            coords="normalized_xy",
-            requery_every=int(requery_every),
-            resolution=np.asarray([resolution, resolution], dtype=np.int64),
-            labeller="gripper_path",
-            labeller_version=LABELLER_VERSION,
-            source_file=str(root),
-        )
-        for ep in tqdm(np.unique(episode), desc="label episodes", disable=not progress):
-            rows = np.flatnonzero(episode == ep)
-            rows = rows[np.argsort(frame[rows])]
-            if not np.array_equal(frame[rows], np.arange(len(rows))):
-                raise ValueError(f"{root}: episode {ep} has frame indices other than 0..T-1")
-            instruction = task_of[int(task_index[rows[0]])]
-            try:
-                scene = task_of_instruction(instruction, suite)
-            except ValueError:
-                if suite is None:
-                    raise
-                skipped += 1  # the public sets mix the suites: label only the one asked for
-                continue
-            cam = scene_camera(*scene, resolution=resolution)
-            cameras[f"{scene[0]}/{scene[1]}"] = {
-                "K": cam.K.tolist(),
-                "world_to_camera": cam.world_to_camera.tolist(),
-            }
-            labels = label_gripper_path(state[rows, :3], action[rows, 6] > 0, cam, requery_every)
-            key = _episode_group(ep)
-            write_labels_group(f, key, labels)
-            f[key].attrs["camera_task"] = f"{scene[0]}/{scene[1]}"
-        if not cameras:
-            raise ValueError(f"{root}: no episode has an instruction of {suite}")
-        f.attrs["camera_models"] = json.dumps(cameras)
+    try:
+        with h5py.File(partial, "w") as f:
+            f.attrs.update(
+                camera="agentview",
+                image_convention="upright",
+                coords="normalized_xy",
+                requery_every=int(requery_every),
+                resolution=np.asarray([resolution, resolution], dtype=np.int64),
+                labeller="gripper_path",
+                labeller_version=LABELLER_VERSION,
+                source_file=str(root),
+            )
+            for ep in tqdm(np.unique(episode), desc="label episodes", disable=not progress):
+                rows = np.flatnonzero(episode == ep)
+                rows = rows[np.argsort(frame[rows])]
+                if not np.array_equal(frame[rows], np.arange(len(rows))):
+                    raise ValueError(f"{root}: episode {ep} has frame indices other than 0..T-1")
+                instruction = task_of[int(task_index[rows[0]])]
+                try:
+                    scene = task_of_instruction(instruction, suite)
+                except ValueError:
+                    if suite is None:
+                        raise
+                    skipped += 1  # the public sets mix the suites: label only the one asked for
+                    continue
+                cam = scene_camera(*scene, resolution=resolution)
+                cameras[f"{scene[0]}/{scene[1]}"] = {
+                    "K": cam.K.tolist(),
+                    "world_to_camera": cam.world_to_camera.tolist(),
+                }
+                labels = label_gripper_path(
+                    state[rows, :3], action[rows, 6] > 0, cam, requery_every
+                )
+                key = _episode_group(ep)
+                write_labels_group(f, key, labels)
+                f[key].attrs["camera_task"] = f"{scene[0]}/{scene[1]}"
+            if not cameras:
+                raise ValueError(f"{root}: no episode has an instruction of {suite}")
+            f.attrs["camera_models"] = json.dumps(cameras)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
     os.replace(partial, out)
     if skipped:
         print(f"label-lerobot: {skipped} episodes of other suites than {suite} left unlabelled")
