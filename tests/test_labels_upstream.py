@@ -184,9 +184,12 @@ def test_replay_takes_the_fixture_layout_of_the_files_model(upstream):
         np.testing.assert_allclose(data.xpos[model.body(name).id], pos, atol=1e-5, err_msg=name)
 
 
-def test_lerobot_labels_from_the_gripper_match_the_replay_labels(upstream, tmp_path, capsys):
+def test_lerobot_labels_from_the_gripper_match_the_replay_labels(
+    upstream, tmp_path, capsys, monkeypatch
+):
     """The demo exported like the public LeRobot sets (rot180, 256 px, fps 10, no sim states),
     labelled from its state and gripper command, against the replay labels exported with it."""
+    monkeypatch.setenv("TRACEPOLICY_CACHE", str(tmp_path / "cache"))  # the scene camera cache
     from tracepolicy.data.__main__ import main
     from tracepolicy.training.lerobot_io import (
         LeRobotLiberoDataset,
@@ -217,7 +220,11 @@ def test_lerobot_labels_from_the_gripper_match_the_replay_labels(upstream, tmp_p
     cam = upstream["env"].camera_model("agentview")
     with h5py.File(out, "r") as f:
         assert f.attrs["image_convention"] == "upright" and f.attrs["requery_every"] == 15
-        assert list(json.loads(f.attrs["camera_models"])) == [f"{SUITE}/{TASK_ID}"]
+        models = json.loads(f.attrs["camera_models"])
+        assert list(models) == [f"{SUITE}/{TASK_ID}"]
+        np.testing.assert_allclose(
+            models[f"{SUITE}/{TASK_ID}"], cam.normalized_projection_matrix, rtol=1e-6
+        )
         g = f["episode_000000"]
         stages = json.loads(g.attrs["stages"])
         once = g["trace_once"][()]

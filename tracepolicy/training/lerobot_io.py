@@ -420,25 +420,25 @@ def task_of_instruction(instruction: str, suite: str | None = None) -> tuple[str
     )
 
 
-_CAMERA_MODELS: dict = {}
+@dataclass(frozen=True)
+class SceneCamera:
+    """A fixed scene camera given by its normalised projection (``scene_camera.scene_projection``)
+    at a resolution: the ``CameraModel`` interface (``project``, ``height``, ``width``) that the
+    labels use."""
 
+    matrix: np.ndarray  # (3, 4): normalised upright xy ~ matrix @ [X, Y, Z, 1]
+    height: int
+    width: int
 
-def scene_camera(suite: str, task_id: int, resolution: int = 128, camera: str = "agentview"):
-    """The task scene's fixed ``camera`` model (LIBERO mounts agentview in the world: one model
-    per scene, whatever the init state)."""
-    key = (suite, task_id, resolution, camera)
-    if key not in _CAMERA_MODELS:
-        from tracepolicy.envs.libero import LiberoEnv
+    def project(self, points_world: np.ndarray):
+        from tracepolicy.envs.libero.camera import Projection
 
-        env = LiberoEnv(
-            suite, task_id, cameras=(camera,), resolution=resolution, render_profile="fast"
-        )
-        try:
-            env.reset(options={"init_state_id": 0})
-            _CAMERA_MODELS[key] = env.camera_model(camera)
-        finally:
-            env.close()
-    return _CAMERA_MODELS[key]
+        pts = np.atleast_2d(np.asarray(points_world, dtype=np.float64))
+        uvw = pts @ self.matrix[:, :3].T + self.matrix[:, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = uvw[:, :2] / uvw[:, 2:3] * np.array([self.width, self.height])
+        inside = (uvw[:, 2] > 0) & (xy >= 0).all(1) & (xy < [self.width, self.height]).all(1)
+        return Projection(xy, uvw[:, 2], inside)
 
 
 def label_lerobot(
@@ -457,13 +457,20 @@ def label_lerobot(
     model of the episode's task scene (found from its instruction; with ``suite``, episodes of
     other suites are left out, as the reader leaves them out of training). Writes the sidecar the
     reader reads (``{root}/traces.hdf5`` by default), atomically; each episode group records
-    ``camera_task`` and the file ``camera_models`` (K, world_to_camera per scene)."""
+    ``camera_task`` and the file ``camera_models`` (JSON: ``"suite/task_id"`` -> the (3, 4)
+    normalised projection matrix used, ``scene_camera.scene_projection``)."""
     import json
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm.auto import tqdm
 
-    from tracepolicy.data.labels import LABELLER_VERSION, label_gripper_path, write_labels_group
+    from tracepolicy.data.labels import (
+        CAMERA,
+        LABELLER_VERSION,
+        label_gripper_path,
+        write_labels_group,
+    )
+    from tracepolicy.data.scene_camera import scene_projection
 
     root = Path(root)
     out = Path(out) if out else root / TRACES_FILE
@@ -513,11 +520,9 @@ def label_lerobot(
                         raise
                     skipped += 1  # the public sets mix the suites: label only the one asked for
                     continue
-                cam = scene_camera(*scene, resolution=resolution)
-                cameras[f"{scene[0]}/{scene[1]}"] = {
-                    "K": cam.K.tolist(),
-                    "world_to_camera": cam.world_to_camera.tolist(),
-                }
+                matrix = scene_projection(*scene, CAMERA)
+                cam = SceneCamera(matrix, resolution, resolution)
+                cameras[f"{scene[0]}/{scene[1]}"] = matrix.tolist()
                 labels = label_gripper_path(
                     state[rows, :3], action[rows, 6] > 0, cam, requery_every
                 )
