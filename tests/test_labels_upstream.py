@@ -211,10 +211,13 @@ def test_lerobot_labels_from_the_gripper_match_the_replay_labels(
     args = [f"root={root}", "repo_id=local/upstream_like", f"out={out}"]
     assert main(["label-lerobot", *args, f"reference={root / 'traces.hdf5'}"]) == 0
     assert f"| {SUITE} | 1 | " in capsys.readouterr().out  # the pixel-error table
-    with pytest.raises(FileExistsError, match="force=true"):
+    # User errors: one line naming the file or the value, exit status 2.
+    with pytest.raises(SystemExit, match="2"):
         main(["label-lerobot", *args])
-    with pytest.raises(ValueError, match="no episode has an instruction of libero_spatial"):
+    assert "from_state.hdf5 exists (force=true" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="2"):
         main(["label-lerobot", *args, "force=true", "suite=libero_spatial"])
+    assert "no episode has an instruction of libero_spatial" in capsys.readouterr().err
     assert out.is_file() and not out.with_name(out.name + ".partial").exists()
     demo, T = upstream["demo"], upstream["demo"].num_samples
     cam = upstream["env"].camera_model("agentview")

@@ -29,6 +29,7 @@ import torch
 from omegaconf import MISSING
 
 from tracepolicy.data.hdf5 import DemoFileReader
+from tracepolicy.errors import BadFileError, ConfigError, OutputExistsError
 from tracepolicy.images import from_upright, to_upright
 from tracepolicy.paths import trace_sidecar
 from tracepolicy.training.augment import TraceAugmentation
@@ -294,7 +295,7 @@ def export_lerobot(
     defaults = {**LEROBOT_CAMERAS, "state": STATE_FEATURE, "action": ACTION_FEATURE}
     unknown = set(feature_names or {}) - set(defaults)
     if unknown:
-        raise ValueError(
+        raise ConfigError(
             f"feature_names: unknown keys {sorted(unknown)}; expected {sorted(defaults)}"
         )
     names = {k: (feature_names or {}).get(k, v) for k, v in defaults.items()}
@@ -415,7 +416,7 @@ def task_of_instruction(instruction: str, suite: str | None = None) -> tuple[str
         for i in range(n_tasks(name)):
             if _normalise_instruction(get_task(name, i).language) == wanted:
                 return name, i
-    raise ValueError(
+    raise ConfigError(
         f"no task of {suite or 'the LIBERO suites'} has the instruction {instruction!r}"
     )
 
@@ -475,7 +476,7 @@ def label_lerobot(
     root = Path(root)
     out = Path(out) if out else root / TRACES_FILE
     if out.exists() and not force:
-        raise FileExistsError(f"{out} exists (force=true overwrites it, or name another out=)")
+        raise OutputExistsError(f"{out} exists (force=true overwrites it, or name another out=)")
     ds = LeRobotDataset(repo_id, root=root)
     meta = ds.meta
     state_key, action_key = feature_name(meta, "state"), feature_name(meta, "action")
@@ -489,7 +490,7 @@ def label_lerobot(
     action = np.stack(cols[action_key]).astype(np.float64)
     task_of = {int(i): t for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
     if state.shape[1] < 3 or action.shape[1] != 7:
-        raise ValueError(
+        raise BadFileError(
             f"{root}: '{state_key}' is {state.shape[1]}-D and '{action_key}' "
             f"{action.shape[1]}-D; expected eef position first and 7-D LIBERO actions"
         )
@@ -511,11 +512,11 @@ def label_lerobot(
                 rows = np.flatnonzero(episode == ep)
                 rows = rows[np.argsort(frame[rows])]
                 if not np.array_equal(frame[rows], np.arange(len(rows))):
-                    raise ValueError(f"{root}: episode {ep} has frame indices other than 0..T-1")
+                    raise BadFileError(f"{root}: episode {ep} has frame indices other than 0..T-1")
                 instruction = task_of[int(task_index[rows[0]])]
                 try:
                     scene = task_of_instruction(instruction, suite)
-                except ValueError:
+                except ConfigError:
                     if suite is None:
                         raise
                     skipped += 1  # the public sets mix the suites: label only the one asked for
@@ -530,7 +531,7 @@ def label_lerobot(
                 write_labels_group(f, key, labels)
                 f[key].attrs["camera_task"] = f"{scene[0]}/{scene[1]}"
             if not cameras:
-                raise ValueError(f"{root}: no episode has an instruction of {suite}")
+                raise ConfigError(f"{root}: no episode has an instruction of {suite}")
             f.attrs["camera_models"] = json.dumps(cameras)
     except BaseException:
         partial.unlink(missing_ok=True)
@@ -551,13 +552,15 @@ def trace_pixel_errors(
     with h5py.File(reference, "r") as ref, h5py.File(candidate, "r") as cand:
         for key in sorted(k for k in cand if k.startswith("episode_")):
             if key not in ref:
-                raise KeyError(f"{reference}: no '{key}' (the candidate {candidate} has one)")
+                raise BadFileError(f"{reference}: no '{key}' (the candidate {candidate} has one)")
             task = cand[key].attrs.get("camera_task", "unknown/0")
             suite = (task.decode() if isinstance(task, bytes) else str(task)).split("/")[0]
             for name in ("trace_requery", "trace_once"):
                 a, b = ref[key][name][()], cand[key][name][()]
                 if a.shape != b.shape:
-                    raise ValueError(f"'{key}/{name}': {a.shape} in {reference}, {b.shape} here")
+                    raise BadFileError(
+                        f"'{key}/{name}': {a.shape} in {reference}, {b.shape} in {candidate}"
+                    )
                 d = np.linalg.norm((a - b) * resolution, axis=-1).mean(axis=-1)
                 errors.setdefault((suite, name), []).append(d)
     out: dict[str, dict[str, dict[str, float]]] = {}
