@@ -236,3 +236,23 @@ def test_scene_projection_puts_the_state_gripper_on_the_grip_site(tmp_path, monk
     state = torch.tensor(obs["state"][:3], dtype=torch.float64)[None, None]
     got = gripper_image_xy(state, torch.tensor(P)[None])[0, 0].numpy()
     assert np.abs(got - expected).max() * 128 < 1.0  # within a pixel at 128 px
+
+
+def test_blob_raster_peaks_at_each_point_with_its_time_code():
+    from tracepolicy.policy.trace_conditioning import draw_trace_blobs
+
+    points = torch.tensor([[[4.5, 4.5], [20.5, 4.5], [20.5, 20.5]]])
+    coverage, fraction = draw_trace_blobs(points, torch.tensor([True]), 24, 24, sigma=2.0)
+    for k, (x, y) in enumerate([(4, 4), (20, 4), (20, 20)]):
+        assert coverage[0, y, x] == pytest.approx(1.0) and fraction[0, y, x] == pytest.approx(k / 2)
+    assert coverage[0, 12, 2] < 1e-3  # far from every point
+    empty, _ = draw_trace_blobs(points, torch.tensor([False]), 24, 24, sigma=2.0)
+    assert torch.all(empty == 0)
+    # In a policy, the blob raster conditions the action like the line raster does.
+    torch.manual_seed(0)
+    policy = TracePolicy(
+        tiny_config(trace_mode="raster", trace_raster_style="blobs", trace_raster_width=2.0), STATS
+    ).eval()
+    batch = make_batch(policy.cfg, 2)
+    other = dict(batch, trace=torch.flip(batch["trace"], dims=[1]) * 0.5 + 0.2)
+    assert not torch.allclose(predict(policy, batch), predict(policy, other))

@@ -19,3 +19,4 @@ trace_local_cond: false     # ... and enter every action step through a conv enc
 trace_aux_weight: 0.0       # > 0: predict the trace from the observation features (auxiliary loss)
 trace_dropout: 0.0          # training: drop the trace (keep the instruction) in this share of samples
 trace_guidance: 1.0         # sampling: classifier-free guidance weight on the trace (1 = none)
+trace_raster_style: line    # raster/overlay: line | blobs (a Gaussian per point, trace_raster_width its std)

@@ -90,7 +90,10 @@ class PolicyConfig:
     trace_points: int = 8
     condition_dim: int = 64  # width of the trace-token and language embeddings
     trace_raster_channels: int = 1  # 1: time code only; 2: coverage + time code
-    trace_raster_width: float = 1.5  # line width in policy-resolution pixels
+    trace_raster_width: float = 1.5  # line width (blobs: the Gaussian's std) in policy pixels
+    # "line": the polyline; "blobs": a Gaussian blob per point (time-coded), which a strided
+    # encoder picks up more easily than a thin line.
+    trace_raster_style: str = "line"
     trace_overlay_alpha: float = 1.0
     # "image": the tokens see the 8 normalised points. "gripper": each point also relative to the
     # gripper's image position at every observation step (the state's end-effector position projected
@@ -231,6 +234,8 @@ class PolicyConfig:
             )
         if self.trace_raster_channels not in (1, 2):
             fail("trace_raster_channels", self.trace_raster_channels, "1 or 2")
+        if self.trace_raster_style not in ("line", "blobs"):
+            fail("trace_raster_style", self.trace_raster_style, "'line' or 'blobs'")
         if self.trace_raster_width <= 0:
             fail("trace_raster_width", self.trace_raster_width, "a positive width in pixels")
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:

@@ -24,6 +24,7 @@ from tracepolicy.policy.language import InstructionEncoder
 from tracepolicy.policy.normalizer import MinMaxNormalizer
 from tracepolicy.policy.trace_conditioning import (
     TraceTokenEncoder,
+    draw_trace_blobs,
     draw_trace_maps,
     gripper_image_xy,
     normalised_to_crop_pixels,
@@ -169,7 +170,8 @@ class TracePolicy(nn.Module):
             points, valid = trace if trace is not None else self._trace(batch, b)
             points = points.repeat_interleave(s, 0)
             pixels = normalised_to_crop_pixels(points, size, offsets.flip(1))
-            coverage, fraction = draw_trace_maps(
+            draw = draw_trace_blobs if cfg.trace_raster_style == "blobs" else draw_trace_maps
+            coverage, fraction = draw(
                 pixels, valid.repeat_interleave(s, 0), crop, crop, cfg.trace_raster_width
             )
             if cfg.trace_mode == "overlay":

@@ -52,6 +52,24 @@ def draw_trace_maps(
     return coverage, fraction
 
 
+def draw_trace_blobs(
+    points_px: Tensor, valid: Tensor, height: int, width: int, sigma: float
+) -> tuple[Tensor, Tensor]:
+    """A Gaussian blob (std `sigma` px) per point instead of a line: coverage (N, H, W) is the
+    largest blob value at each pixel and fraction (N, H, W) the time code (k / (P - 1)) of that
+    point, so the raster carries where the path goes and when, and survives downsampling."""
+    dtype, device = points_px.dtype, points_px.device
+    ys = torch.arange(height, device=device, dtype=dtype) + 0.5
+    xs = torch.arange(width, device=device, dtype=dtype) + 0.5
+    pix = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), dim=-1).reshape(1, 1, -1, 2)
+    d2 = (pix - points_px[:, :, None]).square().sum(-1)  # (N, P, HW)
+    blobs = torch.exp(-0.5 * d2 / sigma**2)
+    coverage, nearest = blobs.max(dim=1)
+    fraction = nearest.to(dtype) / max(points_px.shape[1] - 1, 1)
+    coverage = coverage * valid.to(dtype)[:, None]
+    return coverage.reshape(-1, height, width), fraction.reshape(-1, height, width)
+
+
 def raster_channels(coverage: Tensor, fraction: Tensor, channels: int) -> Tensor:
     """Time-coded raster: 1 channel = coverage * (0.25 + 0.75 * fraction); 2 = [coverage, coverage * fraction]."""
     if channels == 1:
