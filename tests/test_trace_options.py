@@ -202,6 +202,7 @@ def test_auxiliary_head_learns_the_trace_from_the_observation():
         (dict(trace_mode="none", trace_guidance=2.0), "trace_guidance"),
         (dict(trace_mode="tokens", trace_guidance=-1.0), "trace_guidance"),
         (dict(trace_aux_weight=-0.1), "trace_aux_weight"),
+        (dict(trace_mode="raster", trace_aux_weight=0.1), "trace_aux_weight"),
         (dict(trace_mode="tokens", scene_projections={"a": [[1.0, 2.0]]}), "scene_projections"),
     ],
 )

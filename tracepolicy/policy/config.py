@@ -184,6 +184,9 @@ class PolicyConfig:
             fail("trace_guidance", self.trace_guidance, "1.0 when trace_mode='none'")
         if self.trace_aux_weight < 0:
             fail("trace_aux_weight", self.trace_aux_weight, "a weight >= 0")
+        if self.trace_aux_weight > 0 and self.trace_mode in ("raster", "overlay"):
+            # the drawn trace is in the image features the head reads: it would copy, not learn
+            fail("trace_aux_weight", self.trace_aux_weight, "0 when the trace is drawn on an image")
         if self.trace_mode in ("raster", "overlay") and self.trace_camera not in self.cameras:
             fail("trace_camera", self.trace_camera, f"one of cameras {self.cameras}")
         if self.language not in LANGUAGE_MODES:

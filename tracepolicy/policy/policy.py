@@ -212,11 +212,17 @@ class TracePolicy(nn.Module):
         return gripper_image_xy(state[..., :3], projection)
 
     def conditions(
-        self, batch: Mapping[str, Any], random_crop: bool = False, drop_trace: Tensor | None = None
+        self,
+        batch: Mapping[str, Any],
+        random_crop: bool = False,
+        drop_trace: Tensor | None = None,
+        reuse: dict | None = None,
     ) -> dict[str, Tensor | None]:
         """Everything the UNet is conditioned on: `global` (B, D), `late` (B, L) or None, `local`
-        (B, horizon, L + 1) or None, and `observation` (the part without the trace, for the
-        auxiliary head). `drop_trace` (B bools) replaces those samples' traces by "no trace"."""
+        (B, horizon, L + 1) or None, and `observation` (images, state and instruction; the trace
+        enters it only when drawn on an image). `drop_trace` (B bools) replaces those samples'
+        traces by "no trace". `reuse`: conditions of the same batch whose observation part is
+        taken as is when the trace is not drawn on the images (guidance needs both)."""
         cfg = self.cfg
         state = _tensor(batch, "state", self.device).float()
         if state.ndim != 3 or state.shape[1:] != (cfg.n_obs_steps, cfg.state_dim):
@@ -230,14 +236,17 @@ class TracePolicy(nn.Module):
             if drop_trace is not None:
                 valid = valid & ~drop_trace
             trace = (points, valid)
-        per_step = [self.normalizer.normalize("state", state)]
-        for cam, encoder in self.encoders.items():
-            images = self._camera_input(cam, batch, random_crop, trace)
-            features = self._inference_module(f"encoder.{cam}", encoder, images)(images)
-            per_step.append(features.reshape(b, cfg.n_obs_steps, -1))
-        observation = [torch.cat(per_step, dim=-1).flatten(1)]
-        if self.language.mode != "none":
-            observation.append(self._language(batch, b))
+        if reuse is not None and cfg.trace_mode not in ("raster", "overlay"):
+            observation = list(reuse["observation_parts"])
+        else:
+            per_step = [self.normalizer.normalize("state", state)]
+            for cam, encoder in self.encoders.items():
+                images = self._camera_input(cam, batch, random_crop, trace)
+                features = self._inference_module(f"encoder.{cam}", encoder, images)(images)
+                per_step.append(features.reshape(b, cfg.n_obs_steps, -1))
+            observation = [torch.cat(per_step, dim=-1).flatten(1)]
+            if self.language.mode != "none":
+                observation.append(self._language(batch, b))
         parts = list(observation)
         late = local = None
         if trace is not None:
@@ -259,6 +268,7 @@ class TracePolicy(nn.Module):
             "late": late,
             "local": local,
             "observation": torch.cat(observation, dim=-1),
+            "observation_parts": observation,
         }
 
     def global_condition(self, batch: Mapping[str, Any], random_crop: bool = False) -> Tensor:
@@ -336,7 +346,7 @@ class TracePolicy(nn.Module):
         local = self.unet.local_features(cond["local"]) if cond["local"] is not None else None
         if guided:  # the same observation without its trace, in the second half of the batch
             no_trace = torch.ones(b, dtype=torch.bool, device=self.device)
-            uncond = self.conditions(obs_batch, random_crop=False, drop_trace=no_trace)
+            uncond = self.conditions(obs_batch, random_crop=False, drop_trace=no_trace, reuse=cond)
             global_film = torch.cat(
                 [global_film, self.unet.global_film(uncond["global"], uncond["late"])]
             )
