@@ -66,7 +66,7 @@ def test_robosuite_starts_without_its_two_known_notices_and_keeps_others():
     import sys
 
     code = (
-        "import tracepolicy.envs.libero\n"
+        "from tracepolicy.envs.libero import LiberoEnv\n"
         "from robosuite.utils.log_utils import ROBOSUITE_DEFAULT_LOGGER as log\n"
         "log.warning('another robosuite warning')\n"
     )
@@ -74,3 +74,22 @@ def test_robosuite_starts_without_its_two_known_notices_and_keeps_others():
     text = out.stdout + out.stderr
     assert "private macro file" not in text and "make sure gym is installed" not in text
     assert "another robosuite warning" in text
+
+
+def test_the_suite_constants_and_the_eval_layer_import_without_mujoco():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES, get_task\n"
+        "import tracepolicy.eval.harness, tracepolicy.eval.cli, tracepolicy.eval.compare\n"
+        "assert EPISODE_LIMITS['libero_goal'] == 300 and 'libero_10' in SUITES\n"
+        "assert get_task('libero_goal', 8).init_states.shape[0] == 50\n"
+        "print('loaded:', sorted(m for m in ('mujoco', 'robosuite') if m in sys.modules))\n"
+        "from tracepolicy.envs.libero import LiberoEnv\n"
+        "print('loaded:', 'mujoco' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    loaded = [ln for ln in out.stdout.splitlines() if ln.startswith("loaded:")]
+    assert loaded == ["loaded: []", "loaded: True"]

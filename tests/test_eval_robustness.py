@@ -136,3 +136,12 @@ def test_sweep_plot_and_table(tmp_path):
     md = sweep_markdown({"rows": rows})
     assert "| libero_goal | 8 | 0 | 0 | 10.0 | 50.0 | [30.0, 70.0] | 10 |" in md
     assert "| libero_goal | 0 | 0 | 0.5 | - | 40.0 | [20.0, 60.0] | 10 |" in md
+
+
+def test_a_corrupted_privileged_planner_still_gets_the_env():
+    class PrivilegedPlanner(DiagonalPlanner):
+        name = "privileged"
+        needs_env = True
+
+    assert CorruptedPlanner(PrivilegedPlanner(), noise_px=4).needs_env
+    assert not CorruptedPlanner(DiagonalPlanner(), noise_px=4).needs_env

@@ -1,23 +1,15 @@
-"""The LIBERO environment layer: suites/tasks, the gymnasium env, camera model, rendering."""
+"""The LIBERO environment layer: suites/tasks, the gymnasium env, camera model, rendering.
 
+The suite constants and task lookups (`suites.py`) import without MuJoCo; the env, camera, render
+and vector names load MuJoCo and robosuite on first use (PEP 562 module `__getattr__`), so a
+report, a compare table or a config check never pays for the simulator.
+"""
+
+import importlib
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless default; must be set before mujoco loads
 
-from tracepolicy.envs.libero.quiet import import_robosuite_quietly  # noqa: E402
-
-import_robosuite_quietly()  # before anything else imports robosuite
-
-from tracepolicy.envs.libero.camera import CameraModel, Projection, camera_model  # noqa: E402
-from tracepolicy.envs.libero.env import (  # noqa: E402
-    DEFAULT_CAMERAS,
-    SETTLE_ACTION,
-    SETTLE_STEPS,
-    ChunkResult,
-    LiberoEnv,
-    fixture_seed,
-)
-from tracepolicy.envs.libero.render import RENDER_PROFILES, RenderProfile, SceneRenderer  # noqa: E402
 from tracepolicy.envs.libero.suites import (  # noqa: E402
     EPISODE_LIMITS,
     SUITES,
@@ -27,7 +19,38 @@ from tracepolicy.envs.libero.suites import (  # noqa: E402
     n_tasks,
     task_names,
 )
-from tracepolicy.envs.libero.vector import make_env_factory, make_vector_env  # noqa: E402
+
+# name -> the submodule that defines it (each of these imports MuJoCo)
+_LAZY = {
+    "CameraModel": "camera",
+    "Projection": "camera",
+    "camera_model": "camera",
+    "DEFAULT_CAMERAS": "env",
+    "SETTLE_ACTION": "env",
+    "SETTLE_STEPS": "env",
+    "ChunkResult": "env",
+    "LiberoEnv": "env",
+    "fixture_seed": "env",
+    "RENDER_PROFILES": "render",
+    "RenderProfile": "render",
+    "SceneRenderer": "render",
+    "make_env_factory": "vector",
+    "make_vector_env": "vector",
+}
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "CameraModel",

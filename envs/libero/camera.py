@@ -11,7 +11,11 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from robosuite.utils import camera_utils
+from tracepolicy.envs.libero.quiet import import_robosuite_quietly
+
+import_robosuite_quietly()  # before robosuite's first import
+
+from robosuite.utils import camera_utils  # noqa: E402
 
 
 @dataclass(frozen=True)

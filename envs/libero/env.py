@@ -19,10 +19,14 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
-from robosuite.utils import transform_utils
-from tracepolicy.envs.libero.camera import CameraModel, camera_model
-from tracepolicy.envs.libero.render import SceneRenderer, get_profile, retry_gl
-from tracepolicy.envs.libero.suites import EPISODE_LIMITS, TaskSpec, get_task
+from tracepolicy.envs.libero.quiet import import_robosuite_quietly
+
+import_robosuite_quietly()  # before robosuite's first import
+
+from robosuite.utils import transform_utils  # noqa: E402
+from tracepolicy.envs.libero.camera import CameraModel, camera_model  # noqa: E402
+from tracepolicy.envs.libero.render import SceneRenderer, get_profile, retry_gl  # noqa: E402
+from tracepolicy.envs.libero.suites import EPISODE_LIMITS, TaskSpec, get_task  # noqa: E402
 
 DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
 SETTLE_STEPS = 10

@@ -11,8 +11,6 @@ from typing import Any
 
 from tracepolicy.errors import ConfigError, report_user_errors
 
-from . import deps
-
 _AUTO = "auto"
 
 
@@ -80,6 +78,9 @@ def run_name(checkpoint: str) -> str:
 
 
 def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
+    from tracepolicy.planners import make_planner
+    from tracepolicy.training.checkpoint import load_policy, read_checkpoint_config
+
     from .harness import evaluate
     from .policies import policy_meta
 
@@ -89,17 +90,18 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
             "(e.g. python eval.py checkpoint=runs/dp_goal)"
         )
     checkpoint = str(cfg["checkpoint"])
-    ckpt_env = deps.checkpoint_env(checkpoint)
+    ckpt_env = dict(read_checkpoint_config(checkpoint).get("env") or {})
     settings = settings_from_config(cfg, ckpt_env)
-    policy = deps.load_policy(checkpoint, device=settings.device)
+    policy = load_policy(checkpoint, device=settings.device).eval()
     res = _render_resolution(cfg, ckpt_env, policy)
     if res is not None:
         policy.render_resolution = res  # read by policy_meta: render the frames it was trained on
     meta = policy_meta(policy)
     pname = planner_name(cfg.get("planner"))
+    planner_cfg, cache = cfg.get("planner"), cfg.get("planner_cache", True)
     planner = (
-        deps.build_planner(cfg.get("planner"), cache=cfg.get("planner_cache", True))
-        if meta.uses_trace
+        make_planner(planner_cfg, cache=cache or None)
+        if meta.uses_trace and planner_cfg not in (None, "", "none", "null")
         else None
     )
     if meta.uses_trace and planner is None:

@@ -13,11 +13,15 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import deps
+# The env names load MuJoCo on first use (the package's lazy __getattr__), i.e. when envs are built.
+from tracepolicy.envs import libero
+
+if TYPE_CHECKING:
+    from tracepolicy.envs.libero import ChunkResult
 
 
 class EnvError(RuntimeError):
@@ -43,34 +47,15 @@ class ChunkOutcome:
         return bool(self.terminated or self.truncated or self.info.get("sim_error"))
 
 
-def chunk_outcome(ret: Any, n_actions: int) -> ChunkOutcome:
-    """Normalise the env layer's `execute_chunk` answer (adapter: its exact shape lives here)."""
-    if isinstance(ret, ChunkOutcome):
-        return ret
-    if hasattr(ret, "rendered") and hasattr(ret, "n_steps"):  # envs.libero.env.ChunkResult
-        return ChunkOutcome(
-            list(ret.rendered),
-            int(ret.n_steps),
-            bool(ret.terminated),
-            bool(ret.truncated),
-            dict(ret.info),
-        )
-    if isinstance(ret, dict):  # a dict-style result
-        frames = list(ret.get("frames") or ret.get("observations") or [])
-        return ChunkOutcome(
-            frames=frames,
-            steps=int(ret.get("steps", ret.get("num_steps", n_actions))),
-            terminated=bool(ret.get("terminated", False)),
-            truncated=bool(ret.get("truncated", False)),
-            info=dict(ret.get("info", {})),
-        )
-    obs, _reward, terminated, truncated, info = ret  # gymnasium 5-tuple
-    info = dict(info)
-    frames = info.pop("frames", None) or info.pop("rendered", None)
-    if frames is None:
-        frames = obs if isinstance(obs, list) else ([obs] if "images" in obs else [])
-    steps = int(info.get("steps_run", info.get("num_steps", n_actions)))
-    return ChunkOutcome(list(frames), steps, bool(terminated), bool(truncated), info)
+def chunk_outcome(ret: ChunkResult) -> ChunkOutcome:
+    """The harness's view of the env layer's `execute_chunk` answer."""
+    return ChunkOutcome(
+        list(ret.rendered),
+        int(ret.n_steps),
+        bool(ret.terminated),
+        bool(ret.truncated),
+        dict(ret.info),
+    )
 
 
 def state_digest(flat_state: np.ndarray) -> str:
@@ -88,7 +73,7 @@ class SerialEnvs:
 
     @classmethod
     def build(cls, suite: str, task_id: int, num_envs: int, **env_kwargs) -> SerialEnvs:
-        return cls([deps.make_env(suite, task_id, **env_kwargs) for _ in range(num_envs)])
+        return cls([libero.LiberoEnv(suite, task_id, **env_kwargs) for _ in range(num_envs)])
 
     def reset(self, i: int, init_state_id: int, seed: int) -> tuple[dict, dict]:
         try:
@@ -102,7 +87,7 @@ class SerialEnvs:
         out, errors = [], {}
         for i, a, r in zip(idx, actions, n_render, strict=True):
             try:
-                out.append(chunk_outcome(self.envs[i].execute_chunk(a, n_render=r), len(a)))
+                out.append(chunk_outcome(self.envs[i].execute_chunk(a, n_render=r)))
             except Exception as exc:  # noqa: PERF203 - one env's crash must not hide the others'
                 errors[i] = f"{type(exc).__name__}: {exc}"
         if errors:
@@ -130,7 +115,7 @@ class VectorEnvs:
 
     @classmethod
     def build(cls, suite: str, task_id: int, num_envs: int, **env_kwargs) -> VectorEnvs:
-        return cls(deps.make_vector_env(suite, task_id, num_envs, **env_kwargs))
+        return cls(libero.make_vector_env(suite, task_id, num_envs=num_envs, **env_kwargs))
 
     def _send(self, items: Sequence[tuple[int, str, Any]]) -> list[Any]:
         """Send (worker, command, data) messages, then collect the answers in the same order."""
@@ -187,7 +172,7 @@ class VectorEnvs:
             [(np.asarray(a),) for a in actions],
             [{"n_render": r} for r in n_render],
         )
-        return [chunk_outcome(r, len(a)) for r, a in zip(rets, actions, strict=True)]
+        return [chunk_outcome(r) for r in rets]
 
     def sim_state(self, i: int) -> np.ndarray:
         (state,) = self._call([i], "get_sim_state", [()])

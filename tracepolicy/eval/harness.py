@@ -26,9 +26,11 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES, get_task, n_tasks
 from tracepolicy.errors import ConfigError, OutputExistsError
+from tracepolicy.planners import PlanContext, PlanRequest, Trace
+from tracepolicy.training.checkpoint import read_checkpoint_config
 
-from . import deps
 from .envbatch import EnvError, make_envs, state_digest
 from .policies import ObsHistory, build_obs_batch, policy_meta, predict_chunk
 from .records import EpisodeLog, EpisodeRecord, atomic_write_json, exclusive_lock, read_json
@@ -61,6 +63,8 @@ class EvalSettings:
         def fail(key: str, expected: str) -> None:
             raise ConfigError(f"{key}={getattr(self, key)!r}: expected {expected}")
 
+        if self.suite not in SUITES:
+            fail("suite", f"one of {', '.join(SUITES)}")
         if self.episodes_per_task < 1:
             fail("episodes_per_task", "a positive integer")
         if self.first_init_state < 0:
@@ -82,7 +86,7 @@ class EvalSettings:
 
     @property
     def limit(self) -> int:
-        return self.max_episode_steps or deps.episode_limit(self.suite)
+        return self.max_episode_steps or EPISODE_LIMITS[self.suite]
 
     def init_state_ids(self) -> list[int]:
         return list(range(self.first_init_state, self.first_init_state + self.episodes_per_task))
@@ -178,11 +182,7 @@ def evaluate(
     One evaluation at a time writes into `out_dir` (an OS lock; a second one is refused).
     """
     out_dir = Path(out_dir)
-    tasks = (
-        settings.tasks
-        if settings.tasks is not None
-        else list(range(deps.num_tasks(settings.suite)))
-    )
+    tasks = settings.tasks if settings.tasks is not None else list(range(n_tasks(settings.suite)))
     check_request(policy, settings, tasks)  # before any env is built or any file written
     out_dir.mkdir(parents=True, exist_ok=True)
     with exclusive_lock(out_dir):
@@ -191,7 +191,7 @@ def evaluate(
 
 def check_request(policy, settings: EvalSettings, tasks: list[int]) -> None:
     """Refuse tasks, init states and instructions that cannot be evaluated, naming the valid ones."""
-    count = deps.num_tasks(settings.suite)
+    count = n_tasks(settings.suite)
     bad = [t for t in tasks if not 0 <= t < count]
     if bad:
         raise ConfigError(f"tasks={tasks}: {bad} not in [0, {count}) for suite {settings.suite!r}")
@@ -199,7 +199,7 @@ def check_request(policy, settings: EvalSettings, tasks: list[int]) -> None:
     vocabulary = list(getattr(cfg, "instructions", None) or [])
     uses_language = getattr(cfg, "language", "none") != "none" and settings.instruction
     for t in tasks:
-        spec = deps.task_spec(settings.suite, t)
+        spec = get_task(settings.suite, t)
         n = len(spec.init_states)
         last = settings.first_init_state + settings.episodes_per_task - 1
         if last >= n:
@@ -224,7 +224,7 @@ def weights_identity(policy, checkpoint: str | None) -> dict[str, Any] | None:
     for name, tensor in sorted(state().items()):
         h.update(name.encode())
         h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-    step = deps.checkpoint_step(checkpoint) if checkpoint else None
+    step = read_checkpoint_config(checkpoint).get("step") if checkpoint else None
     return {"step": step, "sha256": h.hexdigest()}
 
 
@@ -282,7 +282,7 @@ class TaskRunner:
     def __init__(self, policy, meta, planner, settings: EvalSettings, task_id: int, out_dir: Path):
         self.policy, self.meta, self.planner, self.s = policy, meta, planner, settings
         self.task_id = task_id
-        self.spec = deps.task_spec(settings.suite, task_id)
+        self.spec = get_task(settings.suite, task_id)
         self.out_dir = out_dir
         cams = list(meta.cameras)
         for extra in ([PLANNER_CAMERA] if planner is not None else []) + (
@@ -296,7 +296,7 @@ class TaskRunner:
             "render_profile": settings.render_profile,
             "max_episode_steps": settings.max_episode_steps,
         }
-        self.needs_env = planner is not None and deps.planner_needs_env(planner)
+        self.needs_env = planner is not None and planner.needs_env
 
     def run(self, pending: Sequence[int], log: EpisodeLog, bar) -> None:
         n = min(self.s.num_envs, len(pending))
@@ -506,10 +506,15 @@ class TaskRunner:
             env, sim_state = (
                 (envs.planner_env(i), envs.sim_state(i)) if self.needs_env else (None, None)
             )
-            ctx = deps.plan_context(env, self.s.suite, self.task_id, init_ids[i], step, sim_state)
-            requests.append(
-                deps.plan_request(frames[i]["images"][PLANNER_CAMERA], instruction, ctx)
+            ctx = PlanContext(
+                env=env,
+                suite=self.s.suite,
+                task_id=self.task_id,
+                init_state_id=init_ids[i],
+                step=step,
+                sim_state=sim_state,
             )
+            requests.append(PlanRequest(frames[i]["images"][PLANNER_CAMERA], instruction, ctx))
         answers = self._safe_batch(requests)
         for i, trace in zip(idx, answers, strict=True):
             trackers[i].update(step, trace)
@@ -521,9 +526,7 @@ class TaskRunner:
         try:
             return self.planner.plan_batch(requests)
         except Exception as exc:  # a broken planner never ends a rollout: counted as failures
-            return [
-                deps.failed_trace("error", error=f"{type(exc).__name__}: {exc}") for _ in requests
-            ]
+            return [Trace.failed("error", error=f"{type(exc).__name__}: {exc}") for _ in requests]
 
 
 def _mean_trace_error(tracker) -> float | None:

@@ -76,6 +76,7 @@ class CorruptedPlanner(Planner):
         self.reference_size = int(reference_size)
         self.name = planner.name
         self.max_concurrency = planner.max_concurrency
+        self.needs_env = planner.needs_env  # a corrupted oracle still reads the live env
 
     def settings(self) -> dict[str, Any]:
         return {

@@ -68,10 +68,8 @@ def trace_use(
 ) -> dict[str, dict]:
     """Scores per checkpoint; `guidance` also scores each trace policy sampled with those trace
     guidance weights (a sampling setting: the weights are the same)."""
-    from tracepolicy.training.checkpoint import load_policy
+    from tracepolicy.training.checkpoint import load_policy, read_checkpoint_config
     from tracepolicy.training.dataset import DemoDataset
-
-    from .deps import checkpoint_env
 
     files = sorted(Path(data).glob("*_demo.hdf5"))
     if not files:
@@ -86,7 +84,9 @@ def trace_use(
             n_obs_steps=cfg.n_obs_steps,
             horizon=cfg.horizon,
             # the labels of the schedule the policy was trained on (single query or every K steps)
-            requery_every=(checkpoint_env(ckpt).get("trace_schedule") or {}).get("requery_every"),
+            requery_every=(
+                (read_checkpoint_config(ckpt).get("env") or {}).get("trace_schedule") or {}
+            ).get("requery_every"),
             require_traces=cfg.trace_mode != "none",
         )
         key = tuple(layout.items())

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import deps
+from tracepolicy.traces import draw_trace
 
 FPS = 20  # LIBERO's control rate
 MIN_SIDE = 256  # small policy frames are upscaled so the trace is legible
@@ -27,7 +27,7 @@ class EpisodeVideo:
         scale = max(1, -(-MIN_SIDE // min(img.shape[:2])))
         img = np.repeat(np.repeat(np.asarray(img), scale, axis=0), scale, axis=1)
         if trace is not None and trace.valid and self.camera == "agentview":
-            img = deps.draw_trace(img, trace.points)  # traces are normalised agentview xy
+            img = draw_trace(img, trace.points)  # traces are normalised agentview xy
         self.frames.append(img)
 
     def close(self, success: bool) -> Path | None:
