@@ -18,6 +18,9 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from tracepolicy.errors import report_user_errors
+from tracepolicy.eval.config import register_configs
+
+register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="configs", config_name="eval")

@@ -16,7 +16,7 @@ import time
 import numpy as np
 import torch
 
-from tracepolicy.policy import PRESET_POLICY_DIMS, PolicyConfig, TracePolicy
+from tracepolicy.policy import PolicyConfig, TracePolicy
 
 RESNET18_WIDTHS = [64, 128, 256, 512]
 CAMERAS = ["agentview", "robot0_eye_in_hand"]
@@ -34,7 +34,7 @@ def matched_config(preset: str) -> PolicyConfig:
     """
     return PolicyConfig.preset(
         preset,
-        image_size=max(64, PRESET_POLICY_DIMS[preset]["image_size"]),
+        image_size=max(64, PolicyConfig.preset(preset).image_size),
         cameras=CAMERAS,
         encoder_widths=RESNET18_WIDTHS,
         encoder_blocks_per_stage=2,
@@ -270,10 +270,9 @@ def main() -> None:
         if not args.no_lerobot:
             names.insert(0, "lerobot DiffusionPolicy (matched)")
             runners.insert(0, lerobot_runner(cfg, b))
-        dims = PRESET_POLICY_DIMS[preset]
-        if dims["encoder_widths"] != RESNET18_WIDTHS:
-            own = PolicyConfig.preset(preset, instructions=["task"], trace_mode="tokens")
-            names.append(f"tracepolicy {preset} preset, enc {dims['encoder_widths']}")
+        own = PolicyConfig.preset(preset, instructions=["task"], trace_mode="tokens")
+        if own.encoder_widths != RESNET18_WIDTHS:
+            names.append(f"tracepolicy {preset} preset, enc {own.encoder_widths}")
             runners.append(our_runner(own, b))
         bench(runners, args.steps, args.repeats, cfg.n_action_steps)
         results = [r.summary(b) for r in runners]

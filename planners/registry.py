@@ -13,10 +13,12 @@ from typing import Any
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from tracepolicy.paths import config_dir
+
 from .base import Planner
 from .cache import CachedPlanner, TraceCache
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs" / "planner"
+CONFIG_DIR = config_dir() / "planner"
 
 
 def available_planners(config_dir: str | os.PathLike = CONFIG_DIR) -> list[str]:

@@ -12,6 +12,7 @@ from tracepolicy.envs.libero import get_task
 from tracepolicy.planners import Planner, Trace
 
 from tracepolicy.eval.cli import run_from_config
+from tracepolicy.eval.config import register_configs
 from tracepolicy.eval.harness import EvalSettings, evaluate
 from tracepolicy.policy import PolicyConfig, TracePolicy
 from tracepolicy.training.checkpoint import save_checkpoint
@@ -71,6 +72,7 @@ def test_eval_config_runs_a_saved_checkpoint(tmp_path):
         f"out_dir={tmp_path / 'out'}",
         "progress=false",
     ]
+    register_configs()
     with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
         cfg = compose(config_name="eval", overrides=overrides)
     from omegaconf import OmegaConf

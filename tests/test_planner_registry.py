@@ -85,6 +85,9 @@ def test_the_oracle_plans_with_one_worker_process_per_eval_env():
 
     from hydra import compose, initialize_config_dir
 
+    from tracepolicy.eval.config import register_configs
+
+    register_configs()
     configs = Path(__file__).resolve().parents[1] / "configs"
     with initialize_config_dir(config_dir=str(configs), version_base="1.3"):
         cfg = compose(config_name="eval", overrides=["planner=oracle", "num_envs=3"])

@@ -10,9 +10,10 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import MissingConfigException
 from omegaconf import OmegaConf
 from safetensors.torch import load_file
+from tracepolicy.envs.libero import EPISODE_LIMITS
 
 from tracepolicy.training.checkpoint import load_policy
-from tracepolicy.training.config import SUITE_EPISODE_LIMITS, check_config, register_configs
+from tracepolicy.training.config import check_config, episode_limit, register_configs
 from tracepolicy.training.dataset import DemoDataset
 from tracepolicy.training.fixtures import write_tiny_suite
 from tracepolicy.training.loop import NonFiniteLossError, train, train_step
@@ -44,11 +45,11 @@ def _smoke(root, *overrides):
     )
 
 
-@pytest.mark.parametrize("suite", sorted(SUITE_EPISODE_LIMITS))
+@pytest.mark.parametrize("suite", sorted(EPISODE_LIMITS))
 def test_every_suite_composes(suite):
     cfg = _compose(f"suite={suite}")
     check_config(cfg)
-    assert cfg.suite.name == suite and cfg.suite.episode_limit == SUITE_EPISODE_LIMITS[suite]
+    assert cfg.suite.name == suite and episode_limit(cfg) == EPISODE_LIMITS[suite]
     assert cfg.suite.requery_every == (15 if suite == "libero_10" else None)
 
 
@@ -85,12 +86,16 @@ def test_presets_set_the_model_size(preset, dims, size):
     )
 
 
-def test_preset_files_mirror_the_policy_presets():
-    from tracepolicy.policy import PRESET_POLICY_DIMS
+@pytest.mark.parametrize("preset", ["smoke", "cpu", "paper"])
+def test_the_policy_presets_are_the_preset_files(preset):
+    from tracepolicy.policy import PolicyConfig
 
-    for name, dims in PRESET_POLICY_DIMS.items():
-        policy = OmegaConf.load(CONFIGS / "preset" / f"{name}.yaml").policy
-        assert {k: policy[k] for k in dims} == dims, name
+    policy = PolicyConfig.preset(preset, instructions=["task"])
+    trained = _compose(f"preset={preset}").policy  # what train.py builds with that preset
+    dims = OmegaConf.load(CONFIGS / "preset" / f"{preset}.yaml").policy
+    assert dims and all(getattr(policy, k) == trained[k] == dims[k] for k in dims)
+    with pytest.raises(ValueError, match="unknown policy preset 'tiny'"):
+        PolicyConfig.preset("tiny")
 
 
 def test_planner_group_is_optional_and_sets_the_schedule():

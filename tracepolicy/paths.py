@@ -1,7 +1,15 @@
-"""Where tracepolicy keeps generated data: one cache directory, overridable by $TRACEPOLICY_CACHE."""
+"""Where tracepolicy keeps generated data (one cache directory, overridable by $TRACEPOLICY_CACHE)
+and where its hydra configs are."""
 
 import os
+from importlib.resources import files
 from pathlib import Path
+
+
+def config_dir() -> Path:
+    """The `configs/` folder (train.yaml, eval.yaml, the groups): package data of `tracepolicy.configs`,
+    so it is found in a checkout, an editable install and a plain `pip install .` alike."""
+    return Path(str(files("tracepolicy.configs")))
 
 
 def cache_dir() -> Path:

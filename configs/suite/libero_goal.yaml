@@ -1,5 +1,4 @@
-# LIBERO suite libero_goal: all tasks, the published episode limit, the paper's trace schedule.
+# LIBERO suite libero_goal: all tasks and the paper's trace schedule (episode limit: envs/libero/suites.py).
 name: libero_goal
 tasks: null          # a list of task ids trains on those only
-episode_limit: 300
 requery_every: null    # null: one trace from the first frame; K: re-query every K steps

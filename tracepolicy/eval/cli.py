@@ -6,52 +6,40 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 from tracepolicy.errors import ConfigError, report_user_errors
 
-_AUTO = "auto"
+from .config import AUTO, EvalConfig, eval_config
+from .harness import EvalSettings, evaluate
 
 
-def settings_from_config(cfg: dict[str, Any], ckpt_env: dict[str, Any]):
-    from .harness import EvalSettings
-
-    requery = cfg.get("requery_every", _AUTO)
-    if requery == _AUTO:
+def settings_from_config(cfg: EvalConfig, ckpt_env: dict[str, Any]) -> EvalSettings:
+    """The harness's settings: the config's protocol fields, with `auto` taken from the checkpoint."""
+    requery = cfg.requery_every
+    if requery == AUTO:
         requery = (ckpt_env.get("trace_schedule") or {}).get("requery_every")
-    profile = cfg.get("render_profile", _AUTO)
-    if profile == _AUTO:
+    profile = cfg.render_profile
+    if profile == AUTO:
         profile = ckpt_env.get("render_profile") or "libero"
-    # `suite=libero_goal` on the command line selects configs/suite/<name>.yaml (the group train.py uses
-    # too); a plain string is accepted from Python callers.
-    suite = cfg["suite"]["name"] if isinstance(cfg["suite"], dict) else cfg["suite"]
+    # `suite=libero_goal` on the command line selects configs/suite/<name>.yaml (the group train.py uses too).
+    suite = cfg.suite.name
     if ckpt_env.get("suite") and ckpt_env["suite"] != suite:
         print(
             f"note: the checkpoint was trained on {ckpt_env['suite']}, evaluating on {suite}",
             file=sys.stderr,
         )
+    protocol = {f.name: getattr(cfg, f.name) for f in fields(EvalSettings)}
     return EvalSettings(
-        suite=suite,
-        tasks=cfg.get("tasks"),
-        episodes_per_task=int(cfg["episodes_per_task"]),
-        first_init_state=int(cfg.get("first_init_state", 0)),
-        num_envs=int(cfg["num_envs"]),
-        max_episode_steps=cfg.get("max_episode_steps"),
-        seed=int(cfg["seed"]),
-        requery_every=requery,
-        on_planner_failure=cfg.get("on_planner_failure", "keep_last"),
-        videos_per_task=int(cfg.get("videos_per_task", 2)),
-        video_camera=cfg.get("video_camera", "agentview"),
-        render_profile=profile,
-        device=cfg.get("device", "cpu"),
-        instruction=bool(cfg.get("instruction", True)),
+        **{**protocol, "suite": suite, "requery_every": requery, "render_profile": profile}
     )
 
 
-def _render_resolution(cfg: dict[str, Any], ckpt_env: dict[str, Any], policy) -> int | None:
-    res = cfg.get("resolution", _AUTO)
-    if res == _AUTO:
+def _render_resolution(cfg: EvalConfig, ckpt_env: dict[str, Any]) -> int | None:
+    res = cfg.resolution
+    if res == AUTO:
         res = ckpt_env.get("data_resolution") or ckpt_env.get("resolution")
     if isinstance(res, list | tuple):
         if len(set(res)) != 1:
@@ -78,10 +66,10 @@ def run_name(checkpoint: str) -> str:
 
 
 def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate (or sweep) as a resolved eval config (configs/eval.yaml, as a dict) asks."""
     from tracepolicy.planners import make_planner
     from tracepolicy.training.checkpoint import load_policy, read_checkpoint_config
 
-    from .harness import evaluate
     from .policies import policy_meta
 
     if cfg.get("checkpoint") in (None, "", "???"):
@@ -89,27 +77,27 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
             "checkpoint= is required: a run folder, its checkpoints/ folder, a step folder or `last` "
             "(e.g. python eval.py checkpoint=runs/dp_goal)"
         )
-    checkpoint = str(cfg["checkpoint"])
+    cfg = eval_config(cfg)
+    checkpoint = str(cfg.checkpoint)
     ckpt_env = dict(read_checkpoint_config(checkpoint).get("env") or {})
     settings = settings_from_config(cfg, ckpt_env)
     policy = load_policy(checkpoint, device=settings.device).eval()
-    res = _render_resolution(cfg, ckpt_env, policy)
+    res = _render_resolution(cfg, ckpt_env)
     if res is not None:
         policy.render_resolution = res  # read by policy_meta: render the frames it was trained on
     meta = policy_meta(policy)
-    pname = planner_name(cfg.get("planner"))
-    planner_cfg, cache = cfg.get("planner"), cfg.get("planner_cache", True)
+    pname = planner_name(cfg.planner)
     planner = (
-        make_planner(planner_cfg, cache=cache or None)
-        if meta.uses_trace and planner_cfg not in (None, "", "none", "null")
+        make_planner(cfg.planner, cache=cfg.planner_cache or None)
+        if meta.uses_trace and cfg.planner not in (None, "", "none", "null")
         else None
     )
     if meta.uses_trace and planner is None:
         raise ValueError(
             f"{checkpoint}: a trace policy (trace_mode={meta.trace_mode!r}) needs planner=<name>"
         )
-    label = cfg.get("label") or ("DP" if not meta.uses_trace else f"DP+{pname}")
-    out_dir = cfg.get("out_dir") or str(
+    label = cfg.label or ("DP" if not meta.uses_trace else f"DP+{pname}")
+    out_dir = cfg.out_dir or str(
         Path("outputs")
         / "eval"
         / run_name(checkpoint)
@@ -117,25 +105,24 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
         / settings.suite
     )
     try:
-        if cfg.get("mode", "eval") == "sweep":
+        if cfg.mode == "sweep":
             from .robustness import run_sweep
 
             if planner is None:
                 raise ValueError(
                     "mode=sweep needs a trace policy and planner=<name> (normally oracle)"
                 )
-            sw = cfg.get("sweep") or {}
             result = run_sweep(
                 policy,
                 planner,
                 settings,
                 out_dir,
-                noise_px=sw.get("noise_px", (2, 4, 8, 16, 32)),
-                point_dropout=sw.get("point_dropout", (0.25, 0.5, 0.75)),
-                trace_dropout=sw.get("trace_dropout", (0.25, 0.5)),
-                seed=int(sw.get("seed", 0)),
+                noise_px=cfg.sweep.noise_px,
+                point_dropout=cfg.sweep.point_dropout,
+                trace_dropout=cfg.sweep.trace_dropout,
+                seed=cfg.sweep.seed,
                 checkpoint=checkpoint,
-                progress=cfg.get("progress", True),
+                progress=cfg.progress,
             )
             print(Path(out_dir, "sweep.md").read_text())
             return result
@@ -146,7 +133,7 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
             out_dir,
             checkpoint=checkpoint,
             label=label,
-            progress=cfg.get("progress", True),
+            progress=cfg.progress,
         )
         print(Path(out_dir, "results.md").read_text())
         print(f"results: {out_dir}/summary.json")

@@ -148,14 +148,21 @@ def run_sweep(
     planner: Planner,
     settings: EvalSettings,
     out_dir: str | Path,
-    noise_px: Sequence[float] = (2, 4, 8, 16, 32),
-    point_dropout: Sequence[float] = (0.25, 0.5, 0.75),
-    trace_dropout: Sequence[float] = (0.25, 0.5),
+    noise_px: Sequence[float] | None = None,
+    point_dropout: Sequence[float] | None = None,
+    trace_dropout: Sequence[float] | None = None,
     seed: int = 0,
     checkpoint: str | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """One evaluation per level (each resumable in its own folder), then sweep.json/.md/.png."""
+    """One evaluation per level (each resumable in its own folder), then sweep.json/.md/.png.
+    A level list left None is the command line's default (`SweepConfig`)."""
+    from .config import SweepConfig
+
+    default = SweepConfig()
+    noise_px = default.noise_px if noise_px is None else noise_px
+    point_dropout = default.point_dropout if point_dropout is None else point_dropout
+    trace_dropout = default.trace_dropout if trace_dropout is None else trace_dropout
     out_dir = Path(out_dir)
     rows = []
     for level in sweep_levels(noise_px, point_dropout, trace_dropout):

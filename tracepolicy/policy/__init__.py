@@ -6,10 +6,10 @@
     chunk = policy.predict_action_chunk(obs_batch)    # (B, n_action_steps, 7), env units
     policy.reset(); action = policy.select_action(obs, trace)   # (7,), one env step
 
-`PRESET_POLICY_DIMS` holds the model dims of the `smoke` / `cpu` / `paper` presets.
+`PolicyConfig.preset(name)` takes the model dims of `configs/preset/<name>.yaml` (smoke, cpu, paper).
 """
 
-from tracepolicy.policy.config import PRESET_POLICY_DIMS, TRACE_MODES, PolicyConfig
+from tracepolicy.policy.config import TRACE_MODES, PolicyConfig
 from tracepolicy.policy.policy import TracePolicy
 
-__all__ = ["PRESET_POLICY_DIMS", "TRACE_MODES", "PolicyConfig", "TracePolicy"]
+__all__ = ["TRACE_MODES", "PolicyConfig", "TracePolicy"]

@@ -20,43 +20,6 @@ LANGUAGE_MODES = ("learned", "sentence", "none")
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
 PREDICTION_TYPES = ("epsilon", "sample")
 
-# The presets' model dimensions; configs/preset/*.yaml mirror these (benchmarks/bench_policy.py
-# measures them). `cpu` is sized so a full libero_goal run trains in < 90 min on 2 cores.
-PRESET_POLICY_DIMS: dict[str, dict[str, Any]] = {
-    "smoke": {
-        "image_size": 32,
-        "down_dims": [16, 32],
-        "n_groups": 4,
-        "diffusion_step_embed_dim": 16,
-        "encoder_widths": [8, 16],
-        "encoder_blocks_per_stage": 1,
-        "spatial_softmax_keypoints": 8,
-        "encoder_feature_dim": 16,
-        "condition_dim": 16,
-        "num_inference_steps": 4,
-    },
-    "cpu": {
-        "image_size": 64,
-        "down_dims": [64, 128, 256],
-        "n_groups": 8,
-        "diffusion_step_embed_dim": 64,
-        "encoder_widths": [16, 32, 64, 128],
-        "spatial_softmax_keypoints": 32,
-        "encoder_feature_dim": 64,
-        "condition_dim": 64,
-    },
-    "paper": {
-        "image_size": 128,
-        "down_dims": [256, 512, 1024],
-        "n_groups": 8,
-        "diffusion_step_embed_dim": 128,
-        "encoder_widths": [64, 128, 256, 512],
-        "spatial_softmax_keypoints": 32,
-        "encoder_feature_dim": 64,
-        "condition_dim": 64,
-    },
-}
-
 
 @dataclass
 class PolicyConfig:
@@ -280,8 +243,15 @@ class PolicyConfig:
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> PolicyConfig:
-        if name not in PRESET_POLICY_DIMS:
-            raise ValueError(
-                f"unknown policy preset {name!r}; expected one of {list(PRESET_POLICY_DIMS)}"
-            )
-        return cls(**{**PRESET_POLICY_DIMS[name], **overrides})
+        """The model dims of `configs/preset/<name>.yaml` (smoke, cpu, paper: what train.py trains)."""
+        from omegaconf import OmegaConf
+
+        from tracepolicy.paths import config_dir
+
+        folder = config_dir() / "preset"
+        path = folder / f"{name}.yaml"
+        if not path.is_file():
+            known = sorted(p.stem for p in folder.glob("*.yaml"))
+            raise ValueError(f"unknown policy preset {name!r}: no {path}; expected one of {known}")
+        dims = OmegaConf.to_container(OmegaConf.load(path).get("policy") or {}, resolve=True)
+        return cls(**{**dims, **overrides})

@@ -13,18 +13,11 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES
 from tracepolicy.errors import ConfigError
 from tracepolicy.policy.config import TRACE_MODES, PolicyConfig
 from tracepolicy.training.augment import TraceAugmentation
 
-# Suites and the episode limits (policy steps) that the published numbers use.
-SUITE_EPISODE_LIMITS = {
-    "libero_spatial": 220,
-    "libero_object": 280,
-    "libero_goal": 300,
-    "libero_10": 520,
-    "libero_90": 400,
-}
 WANDB_MODES = ("online", "offline", "disabled")
 DATA_SOURCES = ("hdf5", "lerobot")
 
@@ -33,7 +26,7 @@ DATA_SOURCES = ("hdf5", "lerobot")
 class SuiteConfig:
     name: str = "libero_goal"
     tasks: list[int] | None = None  # task ids; None = every task of the suite
-    episode_limit: int | None = None  # None = the suite's limit
+    episode_limit: int | None = None  # None = the suite's limit (EPISODE_LIMITS)
     requery_every: int | None = None  # the paper's trace schedule for the suite (libero_10: 15)
 
 
@@ -135,7 +128,7 @@ def requery_every(cfg: DictConfig) -> int | None:
 
 
 def episode_limit(cfg: DictConfig) -> int:
-    return cfg.suite.episode_limit or SUITE_EPISODE_LIMITS[cfg.suite.name]
+    return cfg.suite.episode_limit or EPISODE_LIMITS[cfg.suite.name]
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -144,8 +137,8 @@ def check_config(cfg: DictConfig) -> None:
     def fail(key: str, value: Any, expected: str) -> None:
         raise ConfigError(f"train config {key}={value!r}: expected {expected}")
 
-    if cfg.suite.name not in SUITE_EPISODE_LIMITS:
-        fail("suite.name", cfg.suite.name, f"one of {list(SUITE_EPISODE_LIMITS)}")
+    if cfg.suite.name not in SUITES:
+        fail("suite.name", cfg.suite.name, f"one of {list(SUITES)}")
     if cfg.trace.mode not in TRACE_MODES:
         fail("trace.mode", cfg.trace.mode, f"one of {TRACE_MODES}")
     if cfg.data.source not in DATA_SOURCES:
