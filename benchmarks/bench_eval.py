@@ -24,6 +24,7 @@ import torch
 from tracepolicy.envs.libero import EPISODE_LIMITS, LiberoEnv, get_task
 from tracepolicy.planners import Planner, Trace
 
+from tracepolicy.batch_keys import INSTRUCTION, STATE, TRACE, TRACE_VALID, image_key
 from tracepolicy.eval.harness import EvalSettings, evaluate
 from tracepolicy.policy import PolicyConfig, TracePolicy
 
@@ -151,14 +152,16 @@ def main() -> None:
 
     # Policy alone: one chunk.
     b = {
-        f"images.{c}": torch.zeros(1, 2, args.resolution, args.resolution, 3, dtype=torch.uint8)
+        image_key(c): torch.zeros(1, 2, args.resolution, args.resolution, 3, dtype=torch.uint8)
         for c in args.cameras
     }
     b.update(
-        state=torch.zeros(1, 2, 8),
-        trace=torch.zeros(1, 8, 2),
-        trace_valid=torch.ones(1, dtype=torch.bool),
-        instruction=[policy.cfg.instructions[0]],
+        {
+            STATE: torch.zeros(1, 2, 8),
+            TRACE: torch.zeros(1, 8, 2),
+            TRACE_VALID: torch.ones(1, dtype=torch.bool),
+            INSTRUCTION: [policy.cfg.instructions[0]],
+        }
     )
     policy.predict_action_chunk(b)
     t0 = time.perf_counter()

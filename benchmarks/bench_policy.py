@@ -16,6 +16,15 @@ import time
 import numpy as np
 import torch
 
+from tracepolicy.batch_keys import (
+    ACTION,
+    ACTION_IS_PAD,
+    INSTRUCTION,
+    STATE,
+    TRACE,
+    TRACE_VALID,
+    image_key,
+)
 from tracepolicy.policy import PolicyConfig, TracePolicy
 
 RESNET18_WIDTHS = [64, 128, 256, 512]
@@ -98,29 +107,29 @@ def lerobot_policy(cfg: PolicyConfig):
 def our_batch(cfg: PolicyConfig, b: int, gen: torch.Generator) -> dict:
     size = cfg.image_size
     batch = {
-        f"images.{c}": torch.randint(0, 256, (b, cfg.n_obs_steps, size, size, 3), generator=gen).to(
+        image_key(c): torch.randint(0, 256, (b, cfg.n_obs_steps, size, size, 3), generator=gen).to(
             torch.uint8
         )
         for c in cfg.cameras
     }
-    batch["state"] = torch.rand(b, cfg.n_obs_steps, cfg.state_dim, generator=gen) * 2 - 1
-    batch["action"] = torch.rand(b, cfg.horizon, cfg.action_dim, generator=gen) * 2 - 1
-    batch["action_is_pad"] = torch.zeros(b, cfg.horizon, dtype=torch.bool)
-    batch["trace"] = torch.rand(b, cfg.trace_points, 2, generator=gen)
-    batch["trace_valid"] = torch.ones(b, dtype=torch.bool)
-    batch["instruction"] = [cfg.instructions[0] if cfg.instructions else ""] * b
+    batch[STATE] = torch.rand(b, cfg.n_obs_steps, cfg.state_dim, generator=gen) * 2 - 1
+    batch[ACTION] = torch.rand(b, cfg.horizon, cfg.action_dim, generator=gen) * 2 - 1
+    batch[ACTION_IS_PAD] = torch.zeros(b, cfg.horizon, dtype=torch.bool)
+    batch[TRACE] = torch.rand(b, cfg.trace_points, 2, generator=gen)
+    batch[TRACE_VALID] = torch.ones(b, dtype=torch.bool)
+    batch[INSTRUCTION] = [cfg.instructions[0] if cfg.instructions else ""] * b
     return batch
 
 
 def lerobot_batch(ours: dict) -> dict:
     """The same data in lerobot's keys: float images (B, S, 3, H, W) in [0, 1] (already normalised)."""
     batch = {
-        f"observation.images.{c}": ours[f"images.{c}"].permute(0, 1, 4, 2, 3).float() / 255.0
+        f"observation.images.{c}": ours[image_key(c)].permute(0, 1, 4, 2, 3).float() / 255.0
         for c in CAMERAS
     }
-    batch["observation.state"] = ours["state"]
-    batch["action"] = ours["action"]
-    batch["action_is_pad"] = ours["action_is_pad"]
+    batch["observation.state"] = ours[STATE]
+    batch["action"] = ours[ACTION]
+    batch["action_is_pad"] = ours[ACTION_IS_PAD]
     return batch
 
 
@@ -167,11 +176,11 @@ def our_runner(cfg: PolicyConfig, b: int) -> Runner:
     policy = TracePolicy(cfg, STATS)
     one = our_batch(cfg, 1, gen)
     obs = {
-        "images": {c: one[f"images.{c}"][0, 0].numpy() for c in cfg.cameras},
-        "state": one["state"][0, 0].numpy(),
-        "instruction": one["instruction"][0],
+        "images": {c: one[image_key(c)][0, 0].numpy() for c in cfg.cameras},
+        "state": one[STATE][0, 0].numpy(),
+        "instruction": one[INSTRUCTION][0],
     }
-    trace = one["trace"][0].numpy()
+    trace = one[TRACE][0].numpy()
     return Runner(
         policy,
         policy.compute_loss,

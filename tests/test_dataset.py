@@ -139,3 +139,21 @@ def _no_sidecar(path, folder):
     out.parent.mkdir(exist_ok=True)
     out.write_bytes(path.read_bytes())
     return out
+
+
+def test_the_dataset_and_the_harness_batches_share_the_named_keys(dataset):
+    from tracepolicy import batch_keys as K
+    from tracepolicy.eval.policies import ObsHistory, build_obs_batch
+
+    images = {K.image_key(c) for c in dataset.cameras}
+    observed = images | {K.STATE, K.TRACE, K.TRACE_VALID, K.INSTRUCTION}
+    assert set(dataset.get_batch([0, 1])) == observed | {K.ACTION, K.ACTION_IS_PAD}
+    history = ObsHistory(2, dataset.cameras)
+    history.reset(
+        {
+            "images": {c: np.zeros((8, 8, 3), np.uint8) for c in dataset.cameras},
+            "state": np.zeros(8),
+        }
+    )
+    live = build_obs_batch([history], ["task"], np.zeros((1, 8, 2)), np.ones(1, bool))
+    assert set(live) == observed  # what the policy reads at inference, minus the training targets

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from tracepolicy.batch_keys import DROP_INSTRUCTION
 from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES, get_task, n_tasks
 from tracepolicy.errors import ConfigError, OutputExistsError
 from tracepolicy.planners import PlanContext, PlanRequest, Trace
@@ -380,7 +381,7 @@ class TaskRunner:
             traces, valid = self._held_traces(trackers)
             batch = build_obs_batch(histories, [instruction] * b, traces, valid)
             if not self.s.instruction:
-                batch["drop_instruction"] = np.ones(b, bool)
+                batch[DROP_INSTRUCTION] = np.ones(b, bool)
             chunk = predict_chunk(self.policy, batch)[:, : meta.n_action_steps]
             n = chunk.shape[1]
             for i in idx:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tracepolicy.batch_keys import INSTRUCTION, STATE, TRACE, TRACE_VALID, image_key
+
 
 @dataclass(frozen=True)
 class PolicyMeta:
@@ -65,7 +67,7 @@ def predict_chunk(policy, batch: dict) -> np.ndarray:
         out = out.detach().cpu().numpy()
     else:
         out = np.asarray(policy.predict_action_chunk(batch))
-    if out.ndim != 3 or out.shape[0] != len(batch["instruction"]) or out.shape[2] != 7:
+    if out.ndim != 3 or out.shape[0] != len(batch[INSTRUCTION]) or out.shape[2] != 7:
         raise ValueError(
             f"{type(policy).__name__}.predict_action_chunk returned shape {out.shape}; "
             f"expected (B={len(batch['instruction'])}, n_action_steps, 7)"
@@ -110,11 +112,11 @@ def build_obs_batch(
     trace_valid: np.ndarray,
 ) -> dict:
     per_env = [h.stacked() for h in histories]
-    batch = {f"images.{c}": np.stack([p[0][c] for p in per_env]) for c in histories[0].cameras}
-    batch["state"] = np.stack([p[1] for p in per_env])
-    batch["trace"] = np.asarray(traces, np.float32)
-    batch["trace_valid"] = np.asarray(trace_valid, bool)
-    batch["instruction"] = list(instructions)
+    batch = {image_key(c): np.stack([p[0][c] for p in per_env]) for c in histories[0].cameras}
+    batch[STATE] = np.stack([p[1] for p in per_env])
+    batch[TRACE] = np.asarray(traces, np.float32)
+    batch[TRACE_VALID] = np.asarray(trace_valid, bool)
+    batch[INSTRUCTION] = list(instructions)
     return batch
 
 
@@ -149,7 +151,7 @@ class ScriptedPolicy:
         self._steps = None
 
     def predict_action_chunk(self, obs_batch: dict) -> np.ndarray:
-        b = len(obs_batch["instruction"])
+        b = len(obs_batch[INSTRUCTION])
         if self._steps is None or len(self._steps) != b:
             self._steps = np.zeros(b, int)
         if self.record:

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tracepolicy.batch_keys import ACTION, DROP_INSTRUCTION, TRACE, TRACE_VALID
+
 
 def chunk_errors(
     policy,
@@ -34,13 +36,11 @@ def chunk_errors(
     for i in range(0, len(indices), batch_size):
         batch = dataset.get_batch(list(indices[i : i + batch_size]))
         if drop_instruction:  # the policy's learned no-instruction vector: the trace alone
-            batch = dict(batch, drop_instruction=torch.ones(len(batch["trace"]), dtype=torch.bool))
+            batch = {**batch, DROP_INSTRUCTION: torch.ones(len(batch[TRACE]), dtype=torch.bool)}
         if swap:  # every sample gets its neighbour's trace
-            order = torch.roll(torch.arange(len(batch["trace"])), 1)
-            batch = dict(
-                batch, trace=batch["trace"][order], trace_valid=batch["trace_valid"][order]
-            )
-        target = batch["action"][:, start : start + cfg.n_action_steps]
+            order = torch.roll(torch.arange(len(batch[TRACE])), 1)
+            batch = {**batch, TRACE: batch[TRACE][order], TRACE_VALID: batch[TRACE_VALID][order]}
+        target = batch[ACTION][:, start : start + cfg.n_action_steps]
         torch.manual_seed(i)  # the same diffusion noise for the true and the swapped pass
         with torch.inference_mode():
             pred = policy.predict_action_chunk(batch)

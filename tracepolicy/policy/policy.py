@@ -18,6 +18,16 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler
 from torch import Tensor, nn
 
+from tracepolicy.batch_keys import (
+    ACTION,
+    ACTION_IS_PAD,
+    DROP_INSTRUCTION,
+    INSTRUCTION,
+    STATE,
+    TRACE,
+    TRACE_VALID,
+    image_key,
+)
 from tracepolicy.policy.config import PolicyConfig
 from tracepolicy.policy.encoder import ImageEncoder
 from tracepolicy.policy.language import InstructionEncoder
@@ -143,7 +153,7 @@ class TracePolicy(nn.Module):
     ) -> Tensor:
         """uint8 (B, S, H, W, 3) -> resized, cropped, trace-drawn float (B*S, C, crop, crop)."""
         cfg = self.cfg
-        key = f"images.{cam}"
+        key = image_key(cam)
         images = _tensor(batch, key, self.device)
         if images.ndim != 5 or images.shape[1] != cfg.n_obs_steps or images.shape[-1] != 3:
             raise ValueError(
@@ -184,12 +194,12 @@ class TracePolicy(nn.Module):
         return x.contiguous()
 
     def _trace(self, batch: Mapping[str, Any], b: int) -> tuple[Tensor, Tensor]:
-        points = _tensor(batch, "trace", self.device).float()
+        points = _tensor(batch, TRACE, self.device).float()
         if points.shape != (b, self.cfg.trace_points, 2):
             raise ValueError(
                 f"batch['trace']: expected normalised (B, {self.cfg.trace_points}, 2), got {tuple(points.shape)}"
             )
-        valid = batch.get("trace_valid")
+        valid = batch.get(TRACE_VALID)
         valid = torch.ones(b, dtype=torch.bool) if valid is None else torch.as_tensor(valid)
         valid = valid.to(self.device).bool().reshape(b)
         # A missing trace may carry NaNs: draw / embed nothing from it.
@@ -199,7 +209,7 @@ class TracePolicy(nn.Module):
     def _gripper_xy(self, batch: Mapping[str, Any], state: Tensor) -> Tensor:
         """The gripper's normalised image position at every observation step, (B, S, 2)."""
         rows = []
-        for instruction in batch["instruction"]:
+        for instruction in batch[INSTRUCTION]:
             if instruction not in self._projection_rows:
                 raise KeyError(
                     f"trace_frame='gripper': no scene projection for instruction {instruction!r}; "
@@ -216,7 +226,7 @@ class TracePolicy(nn.Module):
         (B, horizon, L + 1) or None, and `observation` (the part without the trace, for the
         auxiliary head). `drop_trace` (B bools) replaces those samples' traces by "no trace"."""
         cfg = self.cfg
-        state = _tensor(batch, "state", self.device).float()
+        state = _tensor(batch, STATE, self.device).float()
         if state.ndim != 3 or state.shape[1:] != (cfg.n_obs_steps, cfg.state_dim):
             raise ValueError(
                 f"batch['state']: expected (B, {cfg.n_obs_steps}, {cfg.state_dim}), got {tuple(state.shape)}"
@@ -264,12 +274,12 @@ class TracePolicy(nn.Module):
 
     def _language(self, batch: Mapping[str, Any], b: int) -> Tensor:
         cfg = self.cfg
-        if "instruction" not in batch:
+        if INSTRUCTION not in batch:
             raise KeyError("batch['instruction']: missing (a list of B instruction strings)")
-        language = self.language(list(batch["instruction"]), self.device)
+        language = self.language(list(batch[INSTRUCTION]), self.device)
         if self.no_instruction is not None:
-            # batch["drop_instruction"] (B bools) asks for the trace alone (diagnostics).
-            dropped = batch.get("drop_instruction")
+            # batch[DROP_INSTRUCTION] (B bools) asks for the trace alone (diagnostics).
+            dropped = batch.get(DROP_INSTRUCTION)
             if dropped is not None:
                 dropped = torch.as_tensor(dropped, device=language.device).bool().reshape(b)
             elif self.training:
@@ -281,14 +291,14 @@ class TracePolicy(nn.Module):
     # ----- training -----
     def compute_loss(self, batch: Mapping[str, Any]) -> Tensor:
         cfg = self.cfg
-        b = len(batch["instruction"])
+        b = len(batch[INSTRUCTION])
         drop_trace = None
         if self.training and cfg.trace_dropout > 0:
             drop_trace = torch.rand(b, device=self.device) < cfg.trace_dropout
         cond = self.conditions(
             batch, random_crop=self.training and cfg.crop_ratio < 1.0, drop_trace=drop_trace
         )
-        action = _tensor(batch, "action", self.device).float()
+        action = _tensor(batch, ACTION, self.device).float()
         if action.shape[1:] != (cfg.horizon, cfg.action_dim):
             raise ValueError(
                 f"batch['action']: expected (B, {cfg.horizon}, {cfg.action_dim}), got {tuple(action.shape)}"
@@ -303,8 +313,8 @@ class TracePolicy(nn.Module):
         )
         target = noise if cfg.prediction_type == "epsilon" else target_action
         loss = F.mse_loss(prediction, target, reduction="none")
-        if cfg.mask_loss_for_padding and "action_is_pad" in batch:
-            keep = ~_tensor(batch, "action_is_pad", self.device).bool()
+        if cfg.mask_loss_for_padding and ACTION_IS_PAD in batch:
+            keep = ~_tensor(batch, ACTION_IS_PAD, self.device).bool()
             loss = (loss * keep[..., None]).sum() / (keep.sum() * cfg.action_dim).clamp_min(1)
         else:
             loss = loss.mean()
@@ -314,7 +324,7 @@ class TracePolicy(nn.Module):
 
     def trace_prediction_loss(self, batch: Mapping[str, Any], cond: dict) -> Tensor:
         """MSE of the auxiliary head's 8 points (normalised xy) against the samples' valid traces."""
-        points, valid = self._trace(batch, len(batch["instruction"]))
+        points, valid = self._trace(batch, len(batch[INSTRUCTION]))
         predicted = self.trace_head(cond["observation"]).reshape(points.shape)
         error = (predicted - points).square().mean(dim=(1, 2))
         weight = valid.to(error.dtype)
@@ -327,7 +337,7 @@ class TracePolicy(nn.Module):
     ) -> Tensor:
         """-> (B, n_action_steps, action_dim) in env units (DDIM, centre crop)."""
         cfg = self.cfg
-        b = len(obs_batch["instruction"])
+        b = len(obs_batch[INSTRUCTION])
         guided = cfg.trace_guidance != 1.0
         cond = self.conditions(obs_batch, random_crop=False)
         global_film = self.unet.global_film(cond["global"], cond["late"])
@@ -407,15 +417,15 @@ class TracePolicy(nn.Module):
         if not self._actions:
             points, valid = _trace_arrays(trace, self.cfg.trace_points)
             batch: dict[str, Any] = {
-                f"images.{cam}": torch.from_numpy(
+                image_key(cam): torch.from_numpy(
                     np.stack([h["images"][cam] for h in self._history])[None]
                 )
                 for cam in self.cfg.cameras
             }
-            batch["state"] = torch.from_numpy(np.stack([h["state"] for h in self._history])[None])
-            batch["trace"] = torch.from_numpy(points[None])
-            batch["trace_valid"] = torch.tensor([valid])
-            batch["instruction"] = [obs.get("instruction", "")]
+            batch[STATE] = torch.from_numpy(np.stack([h["state"] for h in self._history])[None])
+            batch[TRACE] = torch.from_numpy(points[None])
+            batch[TRACE_VALID] = torch.tensor([valid])
+            batch[INSTRUCTION] = [obs.get("instruction", "")]
             chunk = self.predict_action_chunk(batch, generator=generator)[0]
             self._actions.extend(chunk.cpu().numpy())
         return self._actions.popleft()

@@ -22,6 +22,15 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
+from tracepolicy.batch_keys import (
+    ACTION,
+    ACTION_IS_PAD,
+    INSTRUCTION,
+    STATE,
+    TRACE,
+    TRACE_VALID,
+    image_key,
+)
 from tracepolicy.data.hdf5 import DemoFileError, DemoFileReader
 from tracepolicy.images import to_upright
 from tracepolicy.paths import trace_sidecar
@@ -295,14 +304,16 @@ class DemoDataset:
         obs_t, act_t, pad = self.layout.windows(idx - start, length)
         obs_i, act_i = obs_t + start[:, None], act_t + start[:, None]
         trace, valid = traces if traces is not None else self.traces_for(idx, rng)
-        batch = {f"images.{cam}": torch.from_numpy(self.images[cam][obs_i]) for cam in self.cameras}
+        batch = {image_key(cam): torch.from_numpy(self.images[cam][obs_i]) for cam in self.cameras}
         batch.update(
-            state=torch.from_numpy(self.state[obs_i]),
-            action=torch.from_numpy(self.action[act_i]),
-            action_is_pad=torch.from_numpy(pad),
-            trace=torch.from_numpy(np.ascontiguousarray(trace)),
-            trace_valid=torch.from_numpy(np.ascontiguousarray(valid)),
-            instruction=[self.episodes[e]["instruction"] for e in self.episode_of_frame[idx]],
+            {
+                STATE: torch.from_numpy(self.state[obs_i]),
+                ACTION: torch.from_numpy(self.action[act_i]),
+                ACTION_IS_PAD: torch.from_numpy(pad),
+                TRACE: torch.from_numpy(np.ascontiguousarray(trace)),
+                TRACE_VALID: torch.from_numpy(np.ascontiguousarray(valid)),
+                INSTRUCTION: [self.episodes[e]["instruction"] for e in self.episode_of_frame[idx]],
+            }
         )
         return batch
 
