@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from tracepolicy.io import atomic_write
 from tracepolicy.paths import cache_dir
 
 from .base import PlanContext, Planner, PlanRequest, Trace, check_image
@@ -74,18 +74,11 @@ class TraceCache:
             return None
 
     def put(self, planner_name: str, key: str, trace: Trace, identity: dict[str, Any]) -> Path:
-        p = self.path(planner_name, key)
-        p.parent.mkdir(parents=True, exist_ok=True)
         record = {"identity": identity, "created": time.time(), "trace": trace.to_dict()}
-        fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(record, f, default=str)
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return p
+        # Not fsynced: an entry lost in a crash is only a cache miss.
+        return atomic_write(
+            self.path(planner_name, key), json.dumps(record, default=str), durable=False
+        )
 
 
 class CachedPlanner(Planner):

@@ -29,7 +29,7 @@ import numpy as np
 from tracepolicy.planners.base import PlanContext, Planner, PlanRequest, Trace, check_image
 
 from tracepolicy.data import labels
-from tracepolicy.data.generate import GENERATOR_VERSION
+from tracepolicy.data.experts import GENERATOR_VERSION
 
 
 class OraclePlanner(Planner):

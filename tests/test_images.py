@@ -67,3 +67,17 @@ def test_unknown_convention_is_named():
         to_upright(_image(), "flipped")
     with pytest.raises(ValueError, match="shape"):
         to_upright(np.zeros(5), "raw")
+
+
+def test_frames_and_policy_inputs_are_resized_by_one_function():
+    import torch
+
+    from tracepolicy.images import resize_frames, resize_images
+
+    frames = np.random.default_rng(0).integers(0, 256, (5, 48, 40, 3), dtype=np.uint8)
+    out = resize_frames(frames, 32, chunk=2)  # chunking changes nothing
+    assert out.shape == (5, 32, 32, 3) and out.dtype == np.uint8
+    x = torch.from_numpy(frames).permute(0, 3, 1, 2).float()
+    direct = resize_images(x, 32).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1)
+    np.testing.assert_array_equal(out, direct.numpy())
+    np.testing.assert_array_equal(resize_frames(out, 32), out)  # the right size: unchanged

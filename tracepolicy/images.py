@@ -12,6 +12,8 @@ batch) are kept.
 from __future__ import annotations
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 
 UPRIGHT = "upright"
 RAW = "raw"
@@ -76,3 +78,24 @@ def points_to_upright(xy: np.ndarray, convention: str, height: int, width: int) 
 def points_from_upright(xy: np.ndarray, convention: str, height: int, width: int) -> np.ndarray:
     """Inverse of `points_to_upright` (each mapping is its own inverse)."""
     return points_to_upright(xy, convention, height, width)
+
+
+def resize_images(images: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, C, H, W) float -> (N, C, size, size): antialiased bilinear, the library's one resampling
+    (dataset frames, policy inputs)."""
+    return F.interpolate(
+        images, size=(size, size), mode="bilinear", antialias=True, align_corners=False
+    )
+
+
+def resize_frames(frames: np.ndarray, size: int, chunk: int = 512) -> np.ndarray:
+    """Resize uint8 ``(T, H, W, 3)`` frames to ``(T, size, size, 3)`` with `resize_images`, rounded;
+    ``chunk`` frames at a time (bounded memory for a whole demo file)."""
+    if frames.shape[1] == size and frames.shape[2] == size:
+        return frames
+    out = np.empty((frames.shape[0], size, size, 3), dtype=np.uint8)
+    for i in range(0, frames.shape[0], chunk):
+        x = torch.from_numpy(np.ascontiguousarray(frames[i : i + chunk])).permute(0, 3, 1, 2)
+        y = resize_images(x.float(), size)
+        out[i : i + chunk] = y.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).numpy()
+    return out

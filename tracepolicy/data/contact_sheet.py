@@ -9,8 +9,6 @@ so the sheet shows exactly the frame the labels were projected into. Missing lab
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +16,7 @@ import h5py
 import numpy as np
 from PIL import Image, ImageDraw
 
+from tracepolicy.io import atomic_path
 from tracepolicy.traces import draw_trace
 
 
@@ -110,15 +109,8 @@ def contact_sheet(demo_paths, out, cfg: ContactSheetConfig | None = None, env=No
         th, tw = tile.shape[:2]
         sheet[r * h : r * h + th, c * w : c * w + tw] = tile
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".png", dir=out.parent)
-    os.close(fd)
-    try:
+    with atomic_path(out) as tmp:
         iio.imwrite(tmp, sheet, extension=".png")
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return out
 
 

@@ -11,9 +11,7 @@ assembled atomically from the shards.
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, replace
@@ -23,8 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from tracepolicy import paths
+from tracepolicy.data.experts import GENERATOR_VERSION
+from tracepolicy.io import atomic_write
 
-GENERATOR_VERSION = "expert-22"
 REPORT_NAME = "generation_report.json"
 # Official obs key of each camera's frames.
 CAMERA_OBS_KEYS = {"agentview": "agentview_rgb", "robot0_eye_in_hand": "eye_in_hand_rgb"}
@@ -94,14 +93,6 @@ def _job_seed(cfg: GenerateConfig, job: Job) -> int:
     )
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 # -- one attempt (runs in a worker) ---------------------------------------------------------------
 _ENVS: dict = {}
 
@@ -164,7 +155,7 @@ def run_job(cfg: GenerateConfig, job: Job) -> dict:
         "log": ep.log[-6:],
     }
     if not ep.success:
-        _atomic_write_text(shard_dir / f"{_shard_stem(job)}.fail.json", json.dumps(summary))
+        atomic_write(shard_dir / f"{_shard_stem(job)}.fail.json", json.dumps(summary))
         return summary
     t1 = time.perf_counter()
     obs = render_episode(env, ep.states)
@@ -223,7 +214,7 @@ def run_attempt_only(cfg: GenerateConfig, job: Job) -> dict:
         "attempt_s": time.perf_counter() - t0,
         "log": ep.log[-4:],
     }
-    _atomic_write_text(_coverage_path(cfg, job), json.dumps(result))
+    atomic_write(_coverage_path(cfg, job), json.dumps(result))
     return result
 
 
@@ -297,7 +288,7 @@ def coverage(cfg: GenerateConfig) -> dict[int, dict]:
     path = _out_dir(cfg) / "expert_coverage.json"
     report = json.loads(path.read_text()) if path.is_file() else {}
     report.setdefault(cfg.suite, {}).update({str(t): row for t, row in table.items()})
-    _atomic_write_text(path, json.dumps(report, indent=1, sort_keys=True))
+    atomic_write(path, json.dumps(report, indent=1, sort_keys=True))
     return table
 
 
@@ -547,7 +538,7 @@ def _write_report(cfg: GenerateConfig, table: dict[int, dict], stats: dict) -> N
         if row.get("status") != "exists":
             suite_tab[str(t)] = row
     report.setdefault("_last_run", {})[cfg.suite] = stats
-    _atomic_write_text(path, json.dumps(report, indent=1))
+    atomic_write(path, json.dumps(report, indent=1))
 
 
 def format_table(table: dict[int, dict]) -> str:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import h5py
 import numpy as np
 
 from tracepolicy.errors import BadFileError
+from tracepolicy.io import atomic_path
 
 # Keys every demo must have (upstream files also have these).
 REQUIRED_DEMO_KEYS = ("actions", "states", "rewards", "dones")
@@ -101,10 +101,7 @@ def write_demo_file(
     An existing file at ``path`` stays intact until the new one is complete.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         total = 0
         with h5py.File(tmp, "w") as f:
             grp = f.create_group("data")
@@ -117,11 +114,6 @@ def write_demo_file(
                 grp.attrs[key] = _encode_attr(value)
             grp.attrs["num_demos"] = n
             grp.attrs["total"] = total
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a dataset is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

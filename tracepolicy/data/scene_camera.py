@@ -9,11 +9,10 @@ training and evaluation pay for it once per task.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 
 import numpy as np
 
+from tracepolicy.io import atomic_write
 from tracepolicy.paths import cache_dir
 
 CACHE_NAME = "scene_cameras.json"
@@ -35,12 +34,7 @@ def _read_cache() -> dict:
 
 
 def _write_cache(data: dict) -> None:
-    path = _cache_path()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=CACHE_NAME + ".")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1)
-    os.replace(tmp, path)
+    atomic_write(_cache_path(), json.dumps(data, indent=1))
 
 
 def measure_scene_projection(suite: str, task_id: int, camera: str = "agentview") -> np.ndarray:

@@ -7,11 +7,12 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
-from .records import atomic_write_json, atomic_write_text, read_json
+from tracepolicy.io import atomic_write, atomic_write_json
+
+from .records import read_json
 from .stats import planner_failure_warning, rate_summary, summarize_episodes
 
 # Column order and names of the Embodied-R1 appendix table.
@@ -352,14 +353,9 @@ def bar_chart(result: dict[str, Any], path: str | os.PathLike) -> None:
 
 def save_figure(fig, path: str | os.PathLike) -> None:
     """savefig into memory, then an atomic write (a reader never sees half a PNG)."""
-    path = Path(path)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as f:
-        f.write(buf.getvalue())
-    os.replace(tmp, path)
+    atomic_write(path, buf.getvalue())
 
 
 def write_comparison(
@@ -369,6 +365,6 @@ def write_comparison(
     out_dir = Path(out_dir)
     result = compare_runs(paths, labels)
     atomic_write_json(out_dir / "compare.json", result)
-    atomic_write_text(out_dir / "compare.md", markdown(result))
+    atomic_write(out_dir / "compare.md", markdown(result))
     bar_chart(result, out_dir / "compare.png")
     return result

@@ -10,7 +10,6 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -18,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from tracepolicy.errors import BadFileError, MissingFileError, OutputExistsError
+from tracepolicy.io import atomic_write
 
 
 @dataclass
@@ -74,25 +74,6 @@ def exclusive_lock(folder: str | os.PathLike) -> Iterator[None]:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
-
-
 def read_json(path: str | os.PathLike) -> Any:
     path = Path(path)
     try:
@@ -140,7 +121,7 @@ class EpisodeLog:
             good.append(line)
         if len(good) != sum(1 for ln in lines if ln.strip()):
             # Drop the torn tail so the next append starts on a clean line.
-            atomic_write_text(self.path, "".join(g + "\n" for g in good))
+            atomic_write(self.path, "".join(g + "\n" for g in good))
 
     def done(self, suite: str, task_id: int, init_state_id: int) -> bool:
         return (suite, task_id, init_state_id) in self.episodes

@@ -6,7 +6,8 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from .records import atomic_write_json, atomic_write_text
+from tracepolicy.io import atomic_write, atomic_write_json
+
 from .stats import planner_failure_warning, summarize_episodes
 
 
@@ -104,5 +105,5 @@ def write_reports(
 ) -> dict[str, Any]:
     summary = build_summary(run, episodes)
     atomic_write_json(Path(out_dir) / "summary.json", summary)
-    atomic_write_text(Path(out_dir) / "results.md", markdown_table(summary))
+    atomic_write(Path(out_dir) / "results.md", markdown_table(summary))
     return summary

@@ -25,11 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from tracepolicy.io import atomic_write, atomic_write_json
 from tracepolicy.planners import PlanContext, Planner, PlanRequest, Trace
 
 from .compare import save_figure
 from .harness import EvalSettings, evaluate
-from .records import atomic_write_json, atomic_write_text
 
 REFERENCE_SIZE = 128  # LIBERO's agentview frame: noise levels are pixels of this frame
 
@@ -197,7 +197,7 @@ def run_sweep(
         "rows": rows,
     }
     atomic_write_json(out_dir / "sweep.json", result)
-    atomic_write_text(out_dir / "sweep.md", sweep_markdown(result))
+    atomic_write(out_dir / "sweep.md", sweep_markdown(result))
     plot_sweep(result, out_dir / "sweep.png")
     return result
 

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from tracepolicy.batch_keys import ACTION, DROP_INSTRUCTION, TRACE, TRACE_VALID
+from tracepolicy.io import atomic_write
 
 
 def chunk_errors(
@@ -140,9 +141,7 @@ def write(result: dict[str, dict], out: str | Path) -> None:
         ("trace_use.json", json.dumps(result, indent=2)),
         ("trace_use.md", markdown(result)),
     ):
-        tmp = out / (name + ".partial")
-        tmp.write_text(text + "\n")
-        tmp.replace(out / name)
+        atomic_write(out / name, text + "\n")
 
 
 # An option passes the screen when the policy reads its trace and the trace lowers the error.
@@ -206,6 +205,4 @@ def write_screen(rows: list[dict], out: str | Path) -> None:
         ("screen.json", json.dumps(rows, indent=2)),
         ("screen.md", screen_markdown(rows)),
     ):
-        tmp = out / (name + ".partial")
-        tmp.write_text(text + "\n")
-        tmp.replace(out / name)
+        atomic_write(out / name, text + "\n")

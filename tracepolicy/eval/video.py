@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
+from tracepolicy.io import atomic_path
 from tracepolicy.traces import draw_trace
 
 FPS = 20  # LIBERO's control rate
@@ -38,10 +38,11 @@ class EpisodeVideo:
 
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.folder / f"{self.name}_{'success' if success else 'failure'}.mp4"
-        tmp = path.with_name(f".{path.stem}.tmp.mp4")
-        with imageio.get_writer(tmp, fps=FPS, macro_block_size=1, codec="libx264", quality=7) as w:
+        with (
+            atomic_path(path, keep_suffix=True) as tmp,
+            imageio.get_writer(tmp, fps=FPS, macro_block_size=1, codec="libx264", quality=7) as w,
+        ):
             for f in self.frames:
                 w.append_data(f)
-        os.replace(tmp, path)
         self.frames = []
         return path

@@ -28,6 +28,7 @@ from tracepolicy.batch_keys import (
     TRACE_VALID,
     image_key,
 )
+from tracepolicy.images import resize_images
 from tracepolicy.policy.config import PolicyConfig
 from tracepolicy.policy.encoder import ImageEncoder
 from tracepolicy.policy.language import InstructionEncoder
@@ -40,7 +41,6 @@ from tracepolicy.policy.trace_conditioning import (
     overlay_rgb,
     point_features,
     raster_channels,
-    resize_images,
     trace_numbers,
 )
 from tracepolicy.policy.unet import ConditionalUnet1d

@@ -7,7 +7,6 @@ position p lands at pixel `p * image_size - crop_offset`, so the drawing moves w
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 # Overlay colours at the start and the end of the path (time-coded: interpolated along arc length).
@@ -126,10 +125,3 @@ def trace_numbers(points: Tensor, valid: Tensor, gripper_xy: Tensor | None) -> T
 def normalised_to_crop_pixels(points: Tensor, image_size: int, offsets_xy: Tensor) -> Tensor:
     """points (N, P, 2) normalised -> pixels of the crop whose top-left corner is offsets_xy (N, 2)."""
     return points * image_size - offsets_xy[:, None, :].to(points.dtype)
-
-
-def resize_images(images: Tensor, size: int) -> Tensor:
-    """(N, C, H, W) float -> (N, C, size, size), antialiased bilinear."""
-    return F.interpolate(
-        images, size=(size, size), mode="bilinear", antialias=True, align_corners=False
-    )

@@ -32,6 +32,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from tracepolicy.errors import BadFileError, MissingFileError
+from tracepolicy.io import fsync_dir
 from tracepolicy.policy import PolicyConfig, TracePolicy
 
 FORMAT = "tracepolicy-checkpoint"
@@ -140,7 +141,7 @@ def save_checkpoint(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    _fsync_dir(ckpt_root)
+    fsync_dir(ckpt_root)
     _point_last(ckpt_root, name)
     if keep > 0:
         steps = sorted(p for p in ckpt_root.iterdir() if p.name.isdigit() and p.is_dir())
@@ -150,21 +151,13 @@ def save_checkpoint(
     return final
 
 
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _fsync_tree(folder: Path) -> None:
     """fsync every file below `folder`, then the folders themselves (deepest first)."""
     for root, _dirs, files in os.walk(folder, topdown=False):
         for f in files:
             with open(os.path.join(root, f), "rb") as fh:
                 os.fsync(fh.fileno())
-        _fsync_dir(Path(root))
+        fsync_dir(Path(root))
 
 
 def _point_last(ckpt_root: Path, name: str) -> None:
@@ -172,7 +165,7 @@ def _point_last(ckpt_root: Path, name: str) -> None:
     tmp_link.unlink(missing_ok=True)
     os.symlink(name, tmp_link)  # relative: the run folder can be moved
     os.replace(tmp_link, ckpt_root / LAST)
-    _fsync_dir(ckpt_root)
+    fsync_dir(ckpt_root)
 
 
 def remove_stale_temporaries(run_dir: str | os.PathLike) -> list[Path]:

@@ -19,7 +19,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 import torch
-import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from tracepolicy.batch_keys import (
@@ -32,7 +31,7 @@ from tracepolicy.batch_keys import (
     image_key,
 )
 from tracepolicy.data.hdf5 import DemoFileError, DemoFileReader
-from tracepolicy.images import to_upright
+from tracepolicy.images import resize_frames, to_upright  # lerobot_io imports resize_frames here
 from tracepolicy.paths import trace_sidecar
 from tracepolicy.training.augment import TraceAugmentation
 
@@ -46,18 +45,6 @@ TRACE_POINTS = 8
 def trace_key(requery_every: int | None) -> str:
     """Which sidecar label matches a query schedule: one query at t = 0, or one every K steps."""
     return "trace_once" if requery_every is None else "trace_requery"
-
-
-def resize_frames(frames: np.ndarray, size: int, chunk: int = 512) -> np.ndarray:
-    """Resize uint8 ``(T, H, W, 3)`` frames to ``(T, size, size, 3)`` (antialiased bilinear)."""
-    if frames.shape[1] == size and frames.shape[2] == size:
-        return frames
-    out = np.empty((frames.shape[0], size, size, 3), dtype=np.uint8)
-    for i in range(0, frames.shape[0], chunk):
-        x = torch.from_numpy(np.ascontiguousarray(frames[i : i + chunk])).permute(0, 3, 1, 2)
-        y = F.interpolate(x.float(), size=(size, size), mode="bilinear", antialias=True)
-        out[i : i + chunk] = y.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).numpy()
-    return out
 
 
 def read_instruction(reader: DemoFileReader) -> str:

@@ -22,7 +22,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from tracepolicy.errors import BadFileError, ConfigError, OutputExistsError
-from tracepolicy.eval.records import atomic_write_text
+from tracepolicy.io import atomic_write
 from tracepolicy.policy import PolicyConfig, TracePolicy
 from tracepolicy.training.checkpoint import (
     load_training_state,
@@ -148,7 +148,7 @@ class MetricsLogger:
                     keep.append(line + "\n")
             except (json.JSONDecodeError, KeyError, TypeError):
                 pass  # the torn last line of a killed run
-        atomic_write_text(self.path, "".join(keep))
+        atomic_write(self.path, "".join(keep))
 
     def log(self, step: int, metrics: dict[str, float]) -> None:
         if not self.enabled:
@@ -164,7 +164,7 @@ class MetricsLogger:
 
 
 def _write_resolved_config(cfg: DictConfig, run_dir: Path) -> None:
-    atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    atomic_write(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
 
 
 def _check_resume_compatible(ckpt: Path, now: PolicyConfig) -> None:
