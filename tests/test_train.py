@@ -383,3 +383,48 @@ def test_a_stale_file_in_the_own_cache_is_regenerated_as_asked(tmp_path, monkeyp
         assert r.num_demos == 1 and list(r.data_attrs["tracepolicy_resolution"]) == [32, 32]
     env = read_checkpoint_config(last)["env"]
     assert env["data_resolution"] == [32, 32] and env["num_demos"] == 1
+
+
+def test_held_out_demos_never_train_and_their_loss_is_logged(demo_root, tmp_path, monkeypatch):
+    from tracepolicy.training.validation import split_demos
+
+    calls = []
+    real = DemoDataset.get_batch
+
+    def spy(self, indices, rng=None, traces=None):
+        calls.append(("train" if traces is not None else "val", list(indices)))
+        return real(self, indices, rng=rng, traces=traces)
+
+    monkeypatch.setattr(DemoDataset, "get_batch", spy)
+    held = ("val_fraction=0.5", "eval_every=2", "val_samples=16")
+    train(_smoke(demo_root, *held), tmp_path / "a")
+    dataset = DemoDataset(sorted(demo_root.glob("*_demo.hdf5")), image_size=32, progress=False)
+    _, val = split_demos(dataset.episode_of_frame, dataset.num_episodes, 0.5, seed=0)
+    val_demos = set(dataset.episode_of_frame[val])
+    assert len(val_demos) == 2  # whole demos: 2 of the 4
+    trained = {i for kind, idx in calls if kind == "train" for i in idx}
+    scored = {i for kind, idx in calls if kind == "val" for i in idx}
+    assert trained and not trained & set(val.tolist())
+    assert scored and set(dataset.episode_of_frame[sorted(scored)]) == val_demos
+    rows = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if "val_loss" in r] == [2, 4]
+    assert all(np.isfinite(r["val_loss"]) for r in rows if "val_loss" in r)
+    # The same seed gives the same split and noise; scoring never moves the training run's RNG.
+    train(_smoke(demo_root, *held[:1], "eval_every=1000", "val_samples=16"), tmp_path / "b")
+    a, b = (load_file(tmp_path / d / "checkpoints" / "000004" / "model.safetensors") for d in "ab")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    last = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()][-1]
+    assert last["val_loss"] == rows[-1]["val_loss"]
+
+
+def test_a_held_out_split_keeps_a_demo_to_train_on():
+    from tracepolicy.training.validation import split_demos
+
+    episodes = np.repeat(np.arange(4), 5)
+    train_idx, val_idx = split_demos(episodes, 4, 0.25, seed=3)
+    assert len(val_idx) == 5 and len(set(episodes[val_idx])) == 1
+    assert sorted([*train_idx, *val_idx]) == list(range(20))
+    assert split_demos(episodes, 4, 0.25, seed=3)[1].tolist() == val_idx.tolist()
+    assert split_demos(episodes, 4, 0.0, seed=3)[0].tolist() == list(range(20))
+    with pytest.raises(ValueError, match="val_fraction=0.9: holds out 4 of 4 demos"):
+        split_demos(episodes, 4, 0.9, seed=3)

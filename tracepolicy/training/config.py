@@ -103,6 +103,11 @@ class TrainConfig:
     seed: int = 0
     log_every: int = 100
     save_every: int = 10_000
+    # Held-out demos: this fraction of the demos (whole demos, chosen by seed) never trains; their
+    # denoising loss (fixed noise) is logged as val_loss every eval_every steps. 0 = train on all.
+    val_fraction: float = 0.0
+    eval_every: int = 1000
+    val_samples: int = 512  # held-out samples scored each time (evenly spread, the same each time)
     keep_checkpoints: int = 0  # keep the newest N step folders; 0 keeps all
     resume: bool = False  # continue from output_dir/checkpoints/last
     output_dir: str | None = None  # None = hydra's run directory
@@ -145,7 +150,9 @@ def check_config(cfg: DictConfig) -> None:
         fail("data.source", cfg.data.source, f"one of {DATA_SOURCES}")
     if cfg.wandb.mode not in WANDB_MODES:
         fail("wandb.mode", cfg.wandb.mode, f"one of {WANDB_MODES}")
-    for key in ("batch_size", "steps", "log_every", "save_every"):
+    if not 0.0 <= cfg.val_fraction < 1.0:
+        fail("val_fraction", cfg.val_fraction, "a fraction of the demos in [0, 1)")
+    for key in ("batch_size", "steps", "log_every", "save_every", "eval_every", "val_samples"):
         if cfg[key] < 1:
             fail(key, cfg[key], "a positive integer")
     if cfg.data.demos_per_task < 1:

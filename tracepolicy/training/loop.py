@@ -35,13 +35,14 @@ from tracepolicy.training.checkpoint import (
     step_folders,
 )
 from tracepolicy.training.config import check_config, episode_limit, policy_config, requery_every
-from tracepolicy.training.dataset import BatchIndexSampler
+from tracepolicy.training.dataset import BatchIndexSampler, normalisation_stats
 from tracepolicy.training.sources import (
     build_dataset,
     env_metadata,
     suite_instructions,
     suite_scene_projections,
 )
+from tracepolicy.training.validation import VAL_SEED, held_out_loss, split_demos, spread
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -235,7 +236,16 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
     if cfg.trace.mode != "none" and cfg.policy.get("trace_frame", "image") == "gripper":
         projections = suite_scene_projections(cfg, cfg.policy.trace_camera)
     pcfg = policy_config(cfg, vocabulary, projections)
-    stats = dataset.stats()
+    train_idx, val_idx = split_demos(
+        dataset.episode_of_frame, dataset.num_episodes, cfg.val_fraction, cfg.seed
+    )
+    if len(val_idx):  # the normaliser sees the training demos only
+        stats = normalisation_stats(
+            action=dataset.action[train_idx], state=dataset.state[train_idx]
+        )
+        val_idx = spread(val_idx, cfg.val_samples)
+    else:
+        stats = dataset.stats()
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     policy = TracePolicy(pcfg, stats).to(device)
     optimizer = torch.optim.AdamW(
@@ -282,7 +292,7 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
             model, device_ids=[device.index] if device.type == "cuda" else None
         )
     model.train()
-    sampler = BatchIndexSampler(len(dataset), cfg.batch_size, cfg.seed, rank, world)
+    sampler = BatchIndexSampler(len(train_idx), cfg.batch_size, cfg.seed, rank, world)
     metadata = {
         "train": OmegaConf.to_container(cfg, resolve=True),
         "env": env_metadata(cfg, dataset),
@@ -322,7 +332,7 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
     try:
         end = cfg.steps if cfg.stop_after is None else min(cfg.steps, int(cfg.stop_after))
         for step in range(start_step, end):
-            global_idx = sampler.global_indices(step)
+            global_idx = train_idx[sampler.global_indices(step)]
             traces = dataset.traces_for(global_idx, sampler.augmentation_rng(step))
             local = sampler.local_slice
             batch = dataset.get_batch(
@@ -336,6 +346,7 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
             samples += len(global_idx)
             done = step + 1
             bar.update(1)
+            metrics = {}
             if done % cfg.log_every == 0 or done == cfg.steps:
                 elapsed = time.perf_counter() - t0
                 metrics = {
@@ -345,8 +356,14 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
                     "samples_per_s": samples / max(elapsed, 1e-9),
                 }
                 bar.set_postfix(loss=f"{loss:.4f}")
-                logger.log(done, metrics)
                 t0, samples = time.perf_counter(), 0
+            if len(val_idx) and rank == 0 and (done % cfg.eval_every == 0 or done == end):
+                seed = cfg.seed * 1_000_003 + VAL_SEED  # the same noise at every evaluation
+                metrics["val_loss"] = held_out_loss(
+                    policy, dataset, val_idx, cfg.batch_size, seed, ema=ema
+                )
+            if metrics:
+                logger.log(done, metrics)
             if done % cfg.save_every == 0 or done == end:
                 if rank == 0:
                     last = checkpoint(done)
