@@ -16,15 +16,7 @@ import time
 import numpy as np
 import torch
 
-from tracepolicy.batch_keys import (
-    ACTION,
-    ACTION_IS_PAD,
-    INSTRUCTION,
-    STATE,
-    TRACE,
-    TRACE_VALID,
-    image_key,
-)
+from tracepolicy import batch_keys as keys
 from tracepolicy.policy import PolicyConfig, TracePolicy
 
 RESNET18_WIDTHS = [64, 128, 256, 512]
@@ -107,29 +99,29 @@ def lerobot_policy(cfg: PolicyConfig):
 def our_batch(cfg: PolicyConfig, b: int, gen: torch.Generator) -> dict:
     size = cfg.image_size
     batch = {
-        image_key(c): torch.randint(0, 256, (b, cfg.n_obs_steps, size, size, 3), generator=gen).to(
-            torch.uint8
-        )
+        keys.image_key(c): torch.randint(
+            0, 256, (b, cfg.n_obs_steps, size, size, 3), generator=gen
+        ).to(torch.uint8)
         for c in cfg.cameras
     }
-    batch[STATE] = torch.rand(b, cfg.n_obs_steps, cfg.state_dim, generator=gen) * 2 - 1
-    batch[ACTION] = torch.rand(b, cfg.horizon, cfg.action_dim, generator=gen) * 2 - 1
-    batch[ACTION_IS_PAD] = torch.zeros(b, cfg.horizon, dtype=torch.bool)
-    batch[TRACE] = torch.rand(b, cfg.trace_points, 2, generator=gen)
-    batch[TRACE_VALID] = torch.ones(b, dtype=torch.bool)
-    batch[INSTRUCTION] = [cfg.instructions[0] if cfg.instructions else ""] * b
+    batch[keys.STATE] = torch.rand(b, cfg.n_obs_steps, cfg.state_dim, generator=gen) * 2 - 1
+    batch[keys.ACTION] = torch.rand(b, cfg.horizon, cfg.action_dim, generator=gen) * 2 - 1
+    batch[keys.ACTION_IS_PAD] = torch.zeros(b, cfg.horizon, dtype=torch.bool)
+    batch[keys.TRACE] = torch.rand(b, cfg.trace_points, 2, generator=gen)
+    batch[keys.TRACE_VALID] = torch.ones(b, dtype=torch.bool)
+    batch[keys.INSTRUCTION] = [cfg.instructions[0] if cfg.instructions else ""] * b
     return batch
 
 
 def lerobot_batch(ours: dict) -> dict:
     """The same data in lerobot's keys: float images (B, S, 3, H, W) in [0, 1] (already normalised)."""
     batch = {
-        f"observation.images.{c}": ours[image_key(c)].permute(0, 1, 4, 2, 3).float() / 255.0
+        f"observation.images.{c}": ours[keys.image_key(c)].permute(0, 1, 4, 2, 3).float() / 255.0
         for c in CAMERAS
     }
-    batch["observation.state"] = ours[STATE]
-    batch["action"] = ours[ACTION]
-    batch["action_is_pad"] = ours[ACTION_IS_PAD]
+    batch["observation.state"] = ours[keys.STATE]
+    batch["action"] = ours[keys.ACTION]
+    batch["action_is_pad"] = ours[keys.ACTION_IS_PAD]
     return batch
 
 
@@ -176,11 +168,11 @@ def our_runner(cfg: PolicyConfig, b: int) -> Runner:
     policy = TracePolicy(cfg, STATS)
     one = our_batch(cfg, 1, gen)
     obs = {
-        "images": {c: one[image_key(c)][0, 0].numpy() for c in cfg.cameras},
-        "state": one[STATE][0, 0].numpy(),
-        "instruction": one[INSTRUCTION][0],
+        "images": {c: one[keys.image_key(c)][0, 0].numpy() for c in cfg.cameras},
+        "state": one[keys.STATE][0, 0].numpy(),
+        "instruction": one[keys.INSTRUCTION][0],
     }
-    trace = one[TRACE][0].numpy()
+    trace = one[keys.TRACE][0].numpy()
     return Runner(
         policy,
         policy.compute_loss,

@@ -141,24 +141,10 @@ def test_missing_or_foreign_checkpoint_is_a_clear_error(tmp_path):
         load_policy(tmp_path)
 
 
-def test_every_file_and_folder_is_fsynced_before_it_becomes_visible(tmp_path, monkeypatch):
+def test_every_file_and_folder_is_fsynced_before_it_becomes_visible(tmp_path, disk_events):
     import os
 
-    from tracepolicy.training import checkpoint as ck
-
-    events = []
-    real_fsync, real_replace = os.fsync, os.replace
-
-    def fsync(fd):
-        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
-        real_fsync(fd)
-
-    def replace(src, dst):
-        events.append(("replace", str(src), str(dst)))
-        real_replace(src, dst)
-
-    monkeypatch.setattr(ck.os, "fsync", fsync)
-    monkeypatch.setattr(ck.os, "replace", replace)
+    events = disk_events
     final = save_checkpoint(tmp_path, 2, _policy(), {}, STATS, training_state={"step": 2})
     rename = next(i for i, e in enumerate(events) if e[0] == "replace" and e[2] == str(final))
     tmp = events[rename][1]

@@ -32,23 +32,11 @@ def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
     assert path.read_bytes() == b"old" and sorted(tmp_path.iterdir()) == [path]
 
 
-def test_the_data_and_the_rename_reach_the_disk(tmp_path, monkeypatch):
-    events = []
-    real_fsync, real_replace = os.fsync, os.replace
-
-    def fsync(fd):
-        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
-        real_fsync(fd)
-
-    def replace(src, dst):
-        events.append(("replace", str(src)))
-        real_replace(src, dst)
-
-    monkeypatch.setattr(io.os, "fsync", fsync)
-    monkeypatch.setattr(io.os, "replace", replace)
+def test_the_data_and_the_rename_reach_the_disk(tmp_path, disk_events):
     io.atomic_write(tmp_path / "a.txt", "x")
-    (kind, tmp), rename, folder = events
-    assert kind == "fsync" and rename == ("replace", tmp) and folder == ("fsync", str(tmp_path))
-    events.clear()
+    (kind, tmp), rename, folder = disk_events
+    assert kind == "fsync" and rename == ("replace", tmp, str(tmp_path / "a.txt"))
+    assert folder == ("fsync", str(tmp_path))
+    disk_events.clear()
     io.atomic_write(tmp_path / "cache.json", "{}", durable=False)
-    assert [e[0] for e in events] == ["replace"]
+    assert [e[0] for e in disk_events] == ["replace"]

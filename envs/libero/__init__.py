@@ -5,8 +5,9 @@ and vector names load MuJoCo and robosuite on first use (PEP 562 module `__getat
 report, a compare table or a config check never pays for the simulator.
 """
 
-import importlib
 import os
+
+from tracepolicy.lazy import lazy_attributes
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless default; must be set before mujoco loads
 
@@ -20,58 +21,31 @@ from tracepolicy.envs.libero.suites import (  # noqa: E402
     task_names,
 )
 
-# name -> the submodule that defines it (each of these imports MuJoCo)
+# submodule -> the names it defines (each of these submodules imports MuJoCo)
 _LAZY = {
-    "CameraModel": "camera",
-    "Projection": "camera",
-    "camera_model": "camera",
-    "DEFAULT_CAMERAS": "env",
-    "SETTLE_ACTION": "env",
-    "SETTLE_STEPS": "env",
-    "ChunkResult": "env",
-    "LiberoEnv": "env",
-    "fixture_seed": "env",
-    "RENDER_PROFILES": "render",
-    "RenderProfile": "render",
-    "SceneRenderer": "render",
-    "make_env_factory": "vector",
-    "make_vector_env": "vector",
+    "camera": ("CameraModel", "Projection", "camera_model"),
+    "env": (
+        "DEFAULT_CAMERAS",
+        "SETTLE_ACTION",
+        "SETTLE_STEPS",
+        "ChunkResult",
+        "LiberoEnv",
+        "fixture_seed",
+    ),
+    "render": ("RENDER_PROFILES", "RenderProfile", "SceneRenderer"),
+    "vector": ("make_env_factory", "make_vector_env"),
 }
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value  # later lookups skip __getattr__
-    return value
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY)
 
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
-
-
-__all__ = [
-    "CameraModel",
-    "ChunkResult",
-    "DEFAULT_CAMERAS",
+__all__ = [  # suites.py's names, then the lazy ones
     "EPISODE_LIMITS",
-    "LiberoEnv",
-    "Projection",
-    "RENDER_PROFILES",
-    "RenderProfile",
-    "SETTLE_ACTION",
-    "SETTLE_STEPS",
     "SUITES",
-    "SceneRenderer",
-    "TaskSpec",
     "UPSTREAM_EPISODE_LIMIT",
-    "camera_model",
-    "fixture_seed",
+    "TaskSpec",
     "get_task",
-    "make_env_factory",
-    "make_vector_env",
     "n_tasks",
     "task_names",
+    *(name for names in _LAZY.values() for name in names),
 ]

@@ -11,15 +11,15 @@ ignore it. The sampling noise is seeded identically for both, so the difference 
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from tracepolicy.batch_keys import ACTION, DROP_INSTRUCTION, TRACE, TRACE_VALID
-from tracepolicy.io import atomic_write
+from tracepolicy.io import atomic_write, atomic_write_json
 
 
 def chunk_errors(
@@ -134,14 +134,14 @@ def markdown(result: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def _write_report(out: str | Path, stem: str, data: Any, md: str) -> None:
+    """`{stem}.json` and `{stem}.md` in `out`."""
+    atomic_write_json(Path(out) / f"{stem}.json", data)
+    atomic_write(Path(out) / f"{stem}.md", md + "\n")
+
+
 def write(result: dict[str, dict], out: str | Path) -> None:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    for name, text in (
-        ("trace_use.json", json.dumps(result, indent=2)),
-        ("trace_use.md", markdown(result)),
-    ):
-        atomic_write(out / name, text + "\n")
+    _write_report(out, "trace_use", result, markdown(result))
 
 
 # An option passes the screen when the policy reads its trace and the trace lowers the error.
@@ -199,10 +199,4 @@ def screen_markdown(rows: list[dict]) -> str:
 
 
 def write_screen(rows: list[dict], out: str | Path) -> None:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    for name, text in (
-        ("screen.json", json.dumps(rows, indent=2)),
-        ("screen.md", screen_markdown(rows)),
-    ):
-        atomic_write(out / name, text + "\n")
+    _write_report(out, "screen", rows, screen_markdown(rows))

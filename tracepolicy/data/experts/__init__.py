@@ -5,41 +5,17 @@ cached traces are keyed by it, so bump it whenever a change alters an expert's a
 names load MuJoCo on first use (PEP 562 `__getattr__`), so reading the version costs nothing.
 """
 
-import importlib
+from tracepolicy.lazy import lazy_attributes
 
 GENERATOR_VERSION = "expert-22"
 
 _LAZY = {
-    "ScriptedExpert": "expert",
-    "STAGE_KINDS": "plan",
-    "Stage": "plan",
-    "UnsupportedGoalError": "plan",
-    "plan_task": "plan",
-    "Episode": "rollout",
-    "attempt": "rollout",
+    "expert": ("ScriptedExpert",),
+    "plan": ("STAGE_KINDS", "Stage", "UnsupportedGoalError", "plan_task"),
+    "rollout": ("Episode", "attempt"),
 }
 
 
-def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY)
 
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
-
-
-__all__ = [
-    "GENERATOR_VERSION",
-    "STAGE_KINDS",
-    "Episode",
-    "ScriptedExpert",
-    "Stage",
-    "UnsupportedGoalError",
-    "attempt",
-    "plan_task",
-]
+__all__ = ["GENERATOR_VERSION", *(name for names in _LAZY.values() for name in names)]
