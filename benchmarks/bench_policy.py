@@ -16,7 +16,8 @@ import time
 import numpy as np
 import torch
 
-from tracepolicy.policy import PRESET_POLICY_DIMS, PolicyConfig, TracePolicy
+from tracepolicy import batch_keys as keys
+from tracepolicy.policy import PolicyConfig, TracePolicy
 
 RESNET18_WIDTHS = [64, 128, 256, 512]
 CAMERAS = ["agentview", "robot0_eye_in_hand"]
@@ -34,7 +35,7 @@ def matched_config(preset: str) -> PolicyConfig:
     """
     return PolicyConfig.preset(
         preset,
-        image_size=max(64, PRESET_POLICY_DIMS[preset]["image_size"]),
+        image_size=max(64, PolicyConfig.preset(preset).image_size),
         cameras=CAMERAS,
         encoder_widths=RESNET18_WIDTHS,
         encoder_blocks_per_stage=2,
@@ -98,29 +99,29 @@ def lerobot_policy(cfg: PolicyConfig):
 def our_batch(cfg: PolicyConfig, b: int, gen: torch.Generator) -> dict:
     size = cfg.image_size
     batch = {
-        f"images.{c}": torch.randint(0, 256, (b, cfg.n_obs_steps, size, size, 3), generator=gen).to(
-            torch.uint8
-        )
+        keys.image_key(c): torch.randint(
+            0, 256, (b, cfg.n_obs_steps, size, size, 3), generator=gen
+        ).to(torch.uint8)
         for c in cfg.cameras
     }
-    batch["state"] = torch.rand(b, cfg.n_obs_steps, cfg.state_dim, generator=gen) * 2 - 1
-    batch["action"] = torch.rand(b, cfg.horizon, cfg.action_dim, generator=gen) * 2 - 1
-    batch["action_is_pad"] = torch.zeros(b, cfg.horizon, dtype=torch.bool)
-    batch["trace"] = torch.rand(b, cfg.trace_points, 2, generator=gen)
-    batch["trace_valid"] = torch.ones(b, dtype=torch.bool)
-    batch["instruction"] = [cfg.instructions[0] if cfg.instructions else ""] * b
+    batch[keys.STATE] = torch.rand(b, cfg.n_obs_steps, cfg.state_dim, generator=gen) * 2 - 1
+    batch[keys.ACTION] = torch.rand(b, cfg.horizon, cfg.action_dim, generator=gen) * 2 - 1
+    batch[keys.ACTION_IS_PAD] = torch.zeros(b, cfg.horizon, dtype=torch.bool)
+    batch[keys.TRACE] = torch.rand(b, cfg.trace_points, 2, generator=gen)
+    batch[keys.TRACE_VALID] = torch.ones(b, dtype=torch.bool)
+    batch[keys.INSTRUCTION] = [cfg.instructions[0] if cfg.instructions else ""] * b
     return batch
 
 
 def lerobot_batch(ours: dict) -> dict:
     """The same data in lerobot's keys: float images (B, S, 3, H, W) in [0, 1] (already normalised)."""
     batch = {
-        f"observation.images.{c}": ours[f"images.{c}"].permute(0, 1, 4, 2, 3).float() / 255.0
+        f"observation.images.{c}": ours[keys.image_key(c)].permute(0, 1, 4, 2, 3).float() / 255.0
         for c in CAMERAS
     }
-    batch["observation.state"] = ours["state"]
-    batch["action"] = ours["action"]
-    batch["action_is_pad"] = ours["action_is_pad"]
+    batch["observation.state"] = ours[keys.STATE]
+    batch["action"] = ours[keys.ACTION]
+    batch["action_is_pad"] = ours[keys.ACTION_IS_PAD]
     return batch
 
 
@@ -167,11 +168,11 @@ def our_runner(cfg: PolicyConfig, b: int) -> Runner:
     policy = TracePolicy(cfg, STATS)
     one = our_batch(cfg, 1, gen)
     obs = {
-        "images": {c: one[f"images.{c}"][0, 0].numpy() for c in cfg.cameras},
-        "state": one["state"][0, 0].numpy(),
-        "instruction": one["instruction"][0],
+        "images": {c: one[keys.image_key(c)][0, 0].numpy() for c in cfg.cameras},
+        "state": one[keys.STATE][0, 0].numpy(),
+        "instruction": one[keys.INSTRUCTION][0],
     }
-    trace = one["trace"][0].numpy()
+    trace = one[keys.TRACE][0].numpy()
     return Runner(
         policy,
         policy.compute_loss,
@@ -270,10 +271,9 @@ def main() -> None:
         if not args.no_lerobot:
             names.insert(0, "lerobot DiffusionPolicy (matched)")
             runners.insert(0, lerobot_runner(cfg, b))
-        dims = PRESET_POLICY_DIMS[preset]
-        if dims["encoder_widths"] != RESNET18_WIDTHS:
-            own = PolicyConfig.preset(preset, instructions=["task"], trace_mode="tokens")
-            names.append(f"tracepolicy {preset} preset, enc {dims['encoder_widths']}")
+        own = PolicyConfig.preset(preset, instructions=["task"], trace_mode="tokens")
+        if own.encoder_widths != RESNET18_WIDTHS:
+            names.append(f"tracepolicy {preset} preset, enc {own.encoder_widths}")
             runners.append(our_runner(own, b))
         bench(runners, args.steps, args.repeats, cfg.n_action_steps)
         results = [r.summary(b) for r in runners]

@@ -31,8 +31,11 @@ tokens_gripper_requery_aux trace=tokens $RQ $GRIP policy.trace_aux_weight=0.1
 tokens_image_requery trace=tokens $RQ
 tokens_image_once trace=tokens"}
 mkdir -p "$OUT"
-TRAIN="suite=libero_goal suite.tasks=$TASKS data.root=$DATA data.generate=false preset=cpu steps=$STEPS \
-batch_size=$BATCH save_every=250 log_every=50 resume=true num_threads=1"
+DEMOS=${DEMOS:-20}
+# The data settings must match the files (64 px, fast profile: what scripts/experiment.sh makes).
+TRAIN="suite=libero_goal suite.tasks=$TASKS data.root=$DATA data.generate=false data.demos_per_task=$DEMOS \
+data.render_resolution=64 data.render_profile=fast preset=cpu steps=$STEPS batch_size=$BATCH save_every=250 \
+log_every=50 resume=true num_threads=1"
 
 names=()
 while read -r name overrides; do

@@ -1,23 +1,16 @@
-"""The LIBERO environment layer: suites/tasks, the gymnasium env, camera model, rendering."""
+"""The LIBERO environment layer: suites/tasks, the gymnasium env, camera model, rendering.
+
+The suite constants and task lookups (`suites.py`) import without MuJoCo; the env, camera, render
+and vector names load MuJoCo and robosuite on first use (PEP 562 module `__getattr__`), so a
+report, a compare table or a config check never pays for the simulator.
+"""
 
 import os
 
+from tracepolicy.lazy import lazy_attributes
+
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless default; must be set before mujoco loads
 
-from tracepolicy.envs.libero.quiet import import_robosuite_quietly  # noqa: E402
-
-import_robosuite_quietly()  # before anything else imports robosuite
-
-from tracepolicy.envs.libero.camera import CameraModel, Projection, camera_model  # noqa: E402
-from tracepolicy.envs.libero.env import (  # noqa: E402
-    DEFAULT_CAMERAS,
-    SETTLE_ACTION,
-    SETTLE_STEPS,
-    ChunkResult,
-    LiberoEnv,
-    fixture_seed,
-)
-from tracepolicy.envs.libero.render import RENDER_PROFILES, RenderProfile, SceneRenderer  # noqa: E402
 from tracepolicy.envs.libero.suites import (  # noqa: E402
     EPISODE_LIMITS,
     SUITES,
@@ -27,28 +20,32 @@ from tracepolicy.envs.libero.suites import (  # noqa: E402
     n_tasks,
     task_names,
 )
-from tracepolicy.envs.libero.vector import make_env_factory, make_vector_env  # noqa: E402
 
-__all__ = [
-    "CameraModel",
-    "ChunkResult",
-    "DEFAULT_CAMERAS",
+# submodule -> the names it defines (each of these submodules imports MuJoCo)
+_LAZY = {
+    "camera": ("CameraModel", "Projection", "camera_model"),
+    "env": (
+        "DEFAULT_CAMERAS",
+        "SETTLE_ACTION",
+        "SETTLE_STEPS",
+        "ChunkResult",
+        "LiberoEnv",
+        "fixture_seed",
+    ),
+    "render": ("RENDER_PROFILES", "RenderProfile", "SceneRenderer"),
+    "vector": ("make_env_factory", "make_vector_env"),
+}
+
+
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY)
+
+__all__ = [  # suites.py's names, then the lazy ones
     "EPISODE_LIMITS",
-    "LiberoEnv",
-    "Projection",
-    "RENDER_PROFILES",
-    "RenderProfile",
-    "SETTLE_ACTION",
-    "SETTLE_STEPS",
     "SUITES",
-    "SceneRenderer",
-    "TaskSpec",
     "UPSTREAM_EPISODE_LIMIT",
-    "camera_model",
-    "fixture_seed",
+    "TaskSpec",
     "get_task",
-    "make_env_factory",
-    "make_vector_env",
     "n_tasks",
     "task_names",
+    *(name for names in _LAZY.values() for name in names),
 ]

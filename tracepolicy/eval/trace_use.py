@@ -11,12 +11,15 @@ ignore it. The sampling noise is seeded identically for both, so the difference 
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
+
+from tracepolicy.batch_keys import ACTION, DROP_INSTRUCTION, TRACE, TRACE_VALID
+from tracepolicy.io import atomic_write, atomic_write_json
 
 
 def chunk_errors(
@@ -34,13 +37,11 @@ def chunk_errors(
     for i in range(0, len(indices), batch_size):
         batch = dataset.get_batch(list(indices[i : i + batch_size]))
         if drop_instruction:  # the policy's learned no-instruction vector: the trace alone
-            batch = dict(batch, drop_instruction=torch.ones(len(batch["trace"]), dtype=torch.bool))
+            batch = {**batch, DROP_INSTRUCTION: torch.ones(len(batch[TRACE]), dtype=torch.bool)}
         if swap:  # every sample gets its neighbour's trace
-            order = torch.roll(torch.arange(len(batch["trace"])), 1)
-            batch = dict(
-                batch, trace=batch["trace"][order], trace_valid=batch["trace_valid"][order]
-            )
-        target = batch["action"][:, start : start + cfg.n_action_steps]
+            order = torch.roll(torch.arange(len(batch[TRACE])), 1)
+            batch = {**batch, TRACE: batch[TRACE][order], TRACE_VALID: batch[TRACE_VALID][order]}
+        target = batch[ACTION][:, start : start + cfg.n_action_steps]
         torch.manual_seed(i)  # the same diffusion noise for the true and the swapped pass
         with torch.inference_mode():
             pred = policy.predict_action_chunk(batch)
@@ -68,10 +69,8 @@ def trace_use(
 ) -> dict[str, dict]:
     """Scores per checkpoint; `guidance` also scores each trace policy sampled with those trace
     guidance weights (a sampling setting: the weights are the same)."""
-    from tracepolicy.training.checkpoint import load_policy
+    from tracepolicy.training.checkpoint import load_policy, read_checkpoint_config
     from tracepolicy.training.dataset import DemoDataset
-
-    from .deps import checkpoint_env
 
     files = sorted(Path(data).glob("*_demo.hdf5"))
     if not files:
@@ -86,7 +85,9 @@ def trace_use(
             n_obs_steps=cfg.n_obs_steps,
             horizon=cfg.horizon,
             # the labels of the schedule the policy was trained on (single query or every K steps)
-            requery_every=(checkpoint_env(ckpt).get("trace_schedule") or {}).get("requery_every"),
+            requery_every=(
+                (read_checkpoint_config(ckpt).get("env") or {}).get("trace_schedule") or {}
+            ).get("requery_every"),
             require_traces=cfg.trace_mode != "none",
         )
         key = tuple(layout.items())
@@ -133,16 +134,14 @@ def markdown(result: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def _write_report(out: str | Path, stem: str, data: Any, md: str) -> None:
+    """`{stem}.json` and `{stem}.md` in `out`."""
+    atomic_write_json(Path(out) / f"{stem}.json", data)
+    atomic_write(Path(out) / f"{stem}.md", md + "\n")
+
+
 def write(result: dict[str, dict], out: str | Path) -> None:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    for name, text in (
-        ("trace_use.json", json.dumps(result, indent=2)),
-        ("trace_use.md", markdown(result)),
-    ):
-        tmp = out / (name + ".partial")
-        tmp.write_text(text + "\n")
-        tmp.replace(out / name)
+    _write_report(out, "trace_use", result, markdown(result))
 
 
 # An option passes the screen when the policy reads its trace and the trace lowers the error.
@@ -200,12 +199,4 @@ def screen_markdown(rows: list[dict]) -> str:
 
 
 def write_screen(rows: list[dict], out: str | Path) -> None:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    for name, text in (
-        ("screen.json", json.dumps(rows, indent=2)),
-        ("screen.md", screen_markdown(rows)),
-    ):
-        tmp = out / (name + ".partial")
-        tmp.write_text(text + "\n")
-        tmp.replace(out / name)
+    _write_report(out, "screen", rows, screen_markdown(rows))

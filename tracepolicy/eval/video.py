@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-from . import deps
+from tracepolicy.io import atomic_path
+from tracepolicy.traces import draw_trace
 
 FPS = 20  # LIBERO's control rate
 MIN_SIDE = 256  # small policy frames are upscaled so the trace is legible
@@ -27,7 +27,7 @@ class EpisodeVideo:
         scale = max(1, -(-MIN_SIDE // min(img.shape[:2])))
         img = np.repeat(np.repeat(np.asarray(img), scale, axis=0), scale, axis=1)
         if trace is not None and trace.valid and self.camera == "agentview":
-            img = deps.draw_trace(img, trace.points)  # traces are normalised agentview xy
+            img = draw_trace(img, trace.points)  # traces are normalised agentview xy
         self.frames.append(img)
 
     def close(self, success: bool) -> Path | None:
@@ -38,10 +38,11 @@ class EpisodeVideo:
 
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.folder / f"{self.name}_{'success' if success else 'failure'}.mp4"
-        tmp = path.with_name(f".{path.stem}.tmp.mp4")
-        with imageio.get_writer(tmp, fps=FPS, macro_block_size=1, codec="libx264", quality=7) as w:
+        with (
+            atomic_path(path, keep_suffix=True) as tmp,
+            imageio.get_writer(tmp, fps=FPS, macro_block_size=1, codec="libx264", quality=7) as w,
+        ):
             for f in self.frames:
                 w.append_data(f)
-        os.replace(tmp, path)
         self.frames = []
         return path

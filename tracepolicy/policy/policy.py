@@ -18,6 +18,17 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler
 from torch import Tensor, nn
 
+from tracepolicy.batch_keys import (
+    ACTION,
+    ACTION_IS_PAD,
+    DROP_INSTRUCTION,
+    INSTRUCTION,
+    STATE,
+    TRACE,
+    TRACE_VALID,
+    image_key,
+)
+from tracepolicy.images import resize_images
 from tracepolicy.policy.config import PolicyConfig
 from tracepolicy.policy.encoder import ImageEncoder
 from tracepolicy.policy.language import InstructionEncoder
@@ -31,7 +42,6 @@ from tracepolicy.policy.trace_conditioning import (
     overlay_rgb,
     point_features,
     raster_channels,
-    resize_images,
     trace_numbers,
 )
 from tracepolicy.policy.unet import ConditionalUnet1d
@@ -144,7 +154,7 @@ class TracePolicy(nn.Module):
     ) -> Tensor:
         """uint8 (B, S, H, W, 3) -> resized, cropped, trace-drawn float (B*S, C, crop, crop)."""
         cfg = self.cfg
-        key = f"images.{cam}"
+        key = image_key(cam)
         images = _tensor(batch, key, self.device)
         if images.ndim != 5 or images.shape[1] != cfg.n_obs_steps or images.shape[-1] != 3:
             raise ValueError(
@@ -186,12 +196,12 @@ class TracePolicy(nn.Module):
         return x.contiguous()
 
     def _trace(self, batch: Mapping[str, Any], b: int) -> tuple[Tensor, Tensor]:
-        points = _tensor(batch, "trace", self.device).float()
+        points = _tensor(batch, TRACE, self.device).float()
         if points.shape != (b, self.cfg.trace_points, 2):
             raise ValueError(
                 f"batch['trace']: expected normalised (B, {self.cfg.trace_points}, 2), got {tuple(points.shape)}"
             )
-        valid = batch.get("trace_valid")
+        valid = batch.get(TRACE_VALID)
         valid = torch.ones(b, dtype=torch.bool) if valid is None else torch.as_tensor(valid)
         valid = valid.to(self.device).bool().reshape(b)
         # A missing trace may carry NaNs: draw / embed nothing from it.
@@ -201,7 +211,7 @@ class TracePolicy(nn.Module):
     def _gripper_xy(self, batch: Mapping[str, Any], state: Tensor) -> Tensor:
         """The gripper's normalised image position at every observation step, (B, S, 2)."""
         rows = []
-        for instruction in batch["instruction"]:
+        for instruction in batch[INSTRUCTION]:
             if instruction not in self._projection_rows:
                 raise KeyError(
                     f"trace_frame='gripper': no scene projection for instruction {instruction!r}; "
@@ -224,7 +234,7 @@ class TracePolicy(nn.Module):
         traces by "no trace". `reuse`: conditions of the same batch whose observation part is
         taken as is when the trace is not drawn on the images (guidance needs both)."""
         cfg = self.cfg
-        state = _tensor(batch, "state", self.device).float()
+        state = _tensor(batch, STATE, self.device).float()
         if state.ndim != 3 or state.shape[1:] != (cfg.n_obs_steps, cfg.state_dim):
             raise ValueError(
                 f"batch['state']: expected (B, {cfg.n_obs_steps}, {cfg.state_dim}), got {tuple(state.shape)}"
@@ -276,12 +286,12 @@ class TracePolicy(nn.Module):
 
     def _language(self, batch: Mapping[str, Any], b: int) -> Tensor:
         cfg = self.cfg
-        if "instruction" not in batch:
+        if INSTRUCTION not in batch:
             raise KeyError("batch['instruction']: missing (a list of B instruction strings)")
-        language = self.language(list(batch["instruction"]), self.device)
+        language = self.language(list(batch[INSTRUCTION]), self.device)
         if self.no_instruction is not None:
-            # batch["drop_instruction"] (B bools) asks for the trace alone (diagnostics).
-            dropped = batch.get("drop_instruction")
+            # batch[DROP_INSTRUCTION] (B bools) asks for the trace alone (diagnostics).
+            dropped = batch.get(DROP_INSTRUCTION)
             if dropped is not None:
                 dropped = torch.as_tensor(dropped, device=language.device).bool().reshape(b)
             elif self.training:
@@ -300,7 +310,7 @@ class TracePolicy(nn.Module):
         cond = self.conditions(
             batch, random_crop=self.training and cfg.crop_ratio < 1.0, drop_trace=drop_trace
         )
-        action = _tensor(batch, "action", self.device).float()
+        action = _tensor(batch, ACTION, self.device).float()
         if action.shape[1:] != (cfg.horizon, cfg.action_dim):
             raise ValueError(
                 f"batch['action']: expected (B, {cfg.horizon}, {cfg.action_dim}), got {tuple(action.shape)}"
@@ -315,8 +325,8 @@ class TracePolicy(nn.Module):
         )
         target = noise if cfg.prediction_type == "epsilon" else target_action
         loss = F.mse_loss(prediction, target, reduction="none")
-        if cfg.mask_loss_for_padding and "action_is_pad" in batch:
-            keep = ~_tensor(batch, "action_is_pad", self.device).bool()
+        if cfg.mask_loss_for_padding and ACTION_IS_PAD in batch:
+            keep = ~_tensor(batch, ACTION_IS_PAD, self.device).bool()
             loss = (loss * keep[..., None]).sum() / (keep.sum() * cfg.action_dim).clamp_min(1)
         else:
             loss = loss.mean()
@@ -419,15 +429,15 @@ class TracePolicy(nn.Module):
         if not self._actions:
             points, valid = _trace_arrays(trace, self.cfg.trace_points)
             batch: dict[str, Any] = {
-                f"images.{cam}": torch.from_numpy(
+                image_key(cam): torch.from_numpy(
                     np.stack([h["images"][cam] for h in self._history])[None]
                 )
                 for cam in self.cfg.cameras
             }
-            batch["state"] = torch.from_numpy(np.stack([h["state"] for h in self._history])[None])
-            batch["trace"] = torch.from_numpy(points[None])
-            batch["trace_valid"] = torch.tensor([valid])
-            batch["instruction"] = [obs.get("instruction", "")]
+            batch[STATE] = torch.from_numpy(np.stack([h["state"] for h in self._history])[None])
+            batch[TRACE] = torch.from_numpy(points[None])
+            batch[TRACE_VALID] = torch.tensor([valid])
+            batch[INSTRUCTION] = [obs.get("instruction", "")]
             chunk = self.predict_action_chunk(batch, generator=generator)[0]
             self._actions.extend(chunk.cpu().numpy())
         return self._actions.popleft()
@@ -449,9 +459,9 @@ class _Denoiser(nn.Module):
 
 def _batch_size(batch: Mapping[str, Any]) -> int:
     """B, from the state (every batch has one; the instruction list may be absent)."""
-    if "state" not in batch:
-        raise KeyError(f"batch['state']: missing (batch keys: {sorted(batch)})")
-    return int(len(batch["state"]))
+    if STATE not in batch:
+        raise KeyError(f"batch[{STATE!r}]: missing (batch keys: {sorted(batch)})")
+    return int(len(batch[STATE]))
 
 
 def _tensor(batch: Mapping[str, Any], key: str, device: torch.device) -> Tensor:

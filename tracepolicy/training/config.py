@@ -13,18 +13,11 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES
 from tracepolicy.errors import ConfigError
 from tracepolicy.policy.config import TRACE_MODES, PolicyConfig
 from tracepolicy.training.augment import TraceAugmentation
 
-# Suites and the episode limits (policy steps) that the published numbers use.
-SUITE_EPISODE_LIMITS = {
-    "libero_spatial": 220,
-    "libero_object": 280,
-    "libero_goal": 300,
-    "libero_10": 520,
-    "libero_90": 400,
-}
 WANDB_MODES = ("online", "offline", "disabled")
 DATA_SOURCES = ("hdf5", "lerobot")
 
@@ -33,7 +26,7 @@ DATA_SOURCES = ("hdf5", "lerobot")
 class SuiteConfig:
     name: str = "libero_goal"
     tasks: list[int] | None = None  # task ids; None = every task of the suite
-    episode_limit: int | None = None  # None = the suite's limit
+    episode_limit: int | None = None  # None = the suite's limit (EPISODE_LIMITS)
     requery_every: int | None = None  # the paper's trace schedule for the suite (libero_10: 15)
 
 
@@ -110,6 +103,11 @@ class TrainConfig:
     seed: int = 0
     log_every: int = 100
     save_every: int = 10_000
+    # Held-out demos: this fraction of the demos (whole demos, chosen by seed) never trains; their
+    # denoising loss (fixed noise) is logged as val_loss every eval_every steps. 0 = train on all.
+    val_fraction: float = 0.0
+    eval_every: int = 1000
+    val_samples: int = 512  # held-out samples scored each time (evenly spread, the same each time)
     keep_checkpoints: int = 0  # keep the newest N step folders; 0 keeps all
     resume: bool = False  # continue from output_dir/checkpoints/last
     output_dir: str | None = None  # None = hydra's run directory
@@ -135,7 +133,7 @@ def requery_every(cfg: DictConfig) -> int | None:
 
 
 def episode_limit(cfg: DictConfig) -> int:
-    return cfg.suite.episode_limit or SUITE_EPISODE_LIMITS[cfg.suite.name]
+    return cfg.suite.episode_limit or EPISODE_LIMITS[cfg.suite.name]
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -144,15 +142,17 @@ def check_config(cfg: DictConfig) -> None:
     def fail(key: str, value: Any, expected: str) -> None:
         raise ConfigError(f"train config {key}={value!r}: expected {expected}")
 
-    if cfg.suite.name not in SUITE_EPISODE_LIMITS:
-        fail("suite.name", cfg.suite.name, f"one of {list(SUITE_EPISODE_LIMITS)}")
+    if cfg.suite.name not in SUITES:
+        fail("suite.name", cfg.suite.name, f"one of {list(SUITES)}")
     if cfg.trace.mode not in TRACE_MODES:
         fail("trace.mode", cfg.trace.mode, f"one of {TRACE_MODES}")
     if cfg.data.source not in DATA_SOURCES:
         fail("data.source", cfg.data.source, f"one of {DATA_SOURCES}")
     if cfg.wandb.mode not in WANDB_MODES:
         fail("wandb.mode", cfg.wandb.mode, f"one of {WANDB_MODES}")
-    for key in ("batch_size", "steps", "log_every", "save_every"):
+    if not 0.0 <= cfg.val_fraction < 1.0:
+        fail("val_fraction", cfg.val_fraction, "a fraction of the demos in [0, 1)")
+    for key in ("batch_size", "steps", "log_every", "save_every", "eval_every", "val_samples"):
         if cfg[key] < 1:
             fail(key, cfg[key], "a positive integer")
     if cfg.data.demos_per_task < 1:
