@@ -67,8 +67,8 @@ def trace_use(
     seed: int = 0,
     guidance: Sequence[float] = (),
 ) -> dict[str, dict]:
-    """Scores per checkpoint; `guidance` also scores each trace policy sampled with those trace
-    guidance weights (a sampling setting: the weights are the same)."""
+    """Scores per checkpoint; `guidance` also scores each policy trained with trace dropout sampled
+    with those trace guidance weights (a sampling setting: the weights are the same)."""
     from tracepolicy.training.checkpoint import load_policy, read_checkpoint_config
     from tracepolicy.training.dataset import DemoDataset
 
@@ -102,7 +102,8 @@ def trace_use(
         row.update(_scores(policy, dataset, idx, drop_instruction=False))
         if getattr(policy, "no_instruction", None) is not None:  # trained with language dropout
             row["no_instruction"] = _scores(policy, dataset, idx, drop_instruction=True)
-        if cfg.trace_mode != "none" and guidance:
+        # Guidance needs the no-trace model that trace dropout trains; other policies are skipped.
+        if cfg.trace_mode != "none" and cfg.trace_dropout > 0 and guidance:
             trained_with = cfg.trace_guidance
             row["guidance"] = {}
             for w in guidance:
