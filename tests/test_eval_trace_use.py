@@ -106,6 +106,9 @@ def test_guidance_weights_are_scored_with_the_same_weights(setup):
         k: r[k] for k in r["guidance"]["1.0"]
     }  # w = 1 is plain sampling
     assert r["guidance"]["3.0"]["mse_true_trace"] != r["mse_true_trace"]
+    # A policy trained without trace dropout has no no-trace model to guide with: not scored.
+    plain = setup[2]
+    assert "guidance" not in trace_use([plain], str(tmp / "data"), samples=8, guidance=[2.0])[plain]
 
 
 def test_screen_passes_an_option_only_when_it_reads_the_trace_and_beats_dp(tmp_path, capsys):
