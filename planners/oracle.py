@@ -28,7 +28,7 @@ from concurrent.futures.process import BrokenProcessPool
 import numpy as np
 from tracepolicy.planners.base import PlanContext, Planner, PlanRequest, Trace, check_image
 
-from tracepolicy.data import labels
+from tracepolicy.data import labels, sidecar
 from tracepolicy.data.experts import GENERATOR_VERSION
 
 
@@ -55,7 +55,7 @@ class OraclePlanner(Planner):
         return {
             "max_steps": self.max_steps,
             "seed": self.seed,
-            "labeller_version": labels.LABELLER_VERSION,
+            "labeller_version": sidecar.LABELLER_VERSION,
             # The expert's plans are the traces: a changed expert must not be served stale cached ones.
             "expert_version": GENERATOR_VERSION,
         }
@@ -89,7 +89,7 @@ class OraclePlanner(Planner):
             self._shadow = LiberoEnv(
                 suite,
                 task_id,
-                cameras=(labels.CAMERA,),
+                cameras=(sidecar.CAMERA,),
                 resolution=size,
                 render_profile=self.render_profile,
                 max_episode_steps=10**6,
@@ -102,7 +102,7 @@ class OraclePlanner(Planner):
         self, suite: str, task_id: int, init_id: int, state: np.ndarray, size, step=0
     ):
         """Run the expert from ``state`` to the end of its current stage in the shadow env.
-        Returns (states (n, S), the stage as a ``labels.Stage`` over those states, whether the
+        Returns (states (n, S), the stage as a ``sidecar.Stage`` over those states, whether the
         expert completed the stage)."""
         from tracepolicy.data.experts import ScriptedExpert
 
@@ -130,7 +130,7 @@ class OraclePlanner(Planner):
                     completed = bool(info["is_success"])
                     break
         states = np.asarray(states)
-        st = labels.Stage(stage.kind, stage.object, stage.target, 0, len(states))
+        st = sidecar.Stage(stage.kind, stage.object, stage.target, 0, len(states))
         return states, st, completed
 
     def plan(
@@ -144,7 +144,7 @@ class OraclePlanner(Planner):
             suite, task_id, init_id, state, size, step=context.step if context else 0
         )
         env = self._shadow
-        out = labels.label_demo(env.sim, env.camera_model(labels.CAMERA), states, [stage])
+        out = labels.label_demo(env.sim, env.camera_model(sidecar.CAMERA), states, [stage])
         return Trace(
             points=out.trace_once[0],
             valid=True,

@@ -13,16 +13,8 @@ import numpy as np
 import pytest
 
 from tracepolicy.data.hdf5 import DemoData, write_demo_file
-from tracepolicy.data.labels import (
-    LabelError,
-    check_arc_length,
-    label_file,
-    main,
-    query_steps_of,
-    sidecar_is_current,
-    stage_of_steps,
-    stages_from_attr,
-)
+from tracepolicy.data.labels import check_arc_length, label_file, main, stage_of_steps
+from tracepolicy.data.sidecar import LabelError, is_current, query_steps, stages_from_attr
 from tracepolicy.traces import make_trace, normalize
 
 pytestmark = pytest.mark.sim
@@ -258,15 +250,15 @@ def test_sidecar_is_skipped_when_current_and_redone_when_source_changes(scene, t
     src = tmp_path / scene["ours"].name
     shutil.copy(scene["ours"], src)
     sidecar, _ = label_file(src, progress=False, env=scene["env"])
-    assert sidecar_is_current(src)
+    assert is_current(src)
     mtime = sidecar.stat().st_mtime_ns
     label_file(src, progress=False, env=scene["env"])  # up to date: not rewritten
     assert sidecar.stat().st_mtime_ns == mtime
     assert not sidecar.with_name(sidecar.name + ".partial").exists()
     os.utime(src, ns=(mtime + 10**9, mtime + 10**9))  # the demo file changed
-    assert not sidecar_is_current(src)
+    assert not is_current(src)
     assert main([f"path={src}"]) == 0
-    assert sidecar_is_current(src)
+    assert is_current(src)
 
 
 def test_interrupted_run_resumes_from_partial_file(scene, tmp_path):
@@ -298,14 +290,14 @@ def test_bad_stage_metadata_and_unknown_tasks_are_named():
     with pytest.raises(LabelError, match="bddl_file_name 'x/y/not_a_task.bddl'"):
         from pathlib import Path
 
-        from tracepolicy.data.labels import task_of_file
+        from tracepolicy.data.sidecar import task_of_file
 
         task_of_file({"bddl_file_name": "x/y/not_a_task.bddl"}, Path("f.hdf5"))
 
 
 def test_schedule_and_stage_helpers():
-    np.testing.assert_array_equal(query_steps_of(35, 15), [0] * 15 + [15] * 15 + [30] * 5)
-    np.testing.assert_array_equal(query_steps_of(4, None), [0, 0, 0, 0])
+    np.testing.assert_array_equal(query_steps(35, 15), [0] * 15 + [15] * 15 + [30] * 5)
+    np.testing.assert_array_equal(query_steps(4, None), [0, 0, 0, 0])
     stages = stages_from_attr(
         [
             {"kind": "a", "object": "x", "start": 2, "end": 5},

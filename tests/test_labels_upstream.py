@@ -15,13 +15,8 @@ import numpy as np
 import pytest
 
 from tracepolicy.data.hdf5 import DemoData, write_demo_file
-from tracepolicy.data.labels import (
-    Stage,
-    check_demo,
-    label_demo,
-    label_file,
-    reset_to_demo,
-)
+from tracepolicy.data.labels import check_demo, label_demo, label_file, reset_to_demo
+from tracepolicy.data.sidecar import Stage
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
 

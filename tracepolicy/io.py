@@ -25,6 +25,17 @@ def fsync_dir(folder: str | os.PathLike) -> None:
         os.close(fd)
 
 
+def commit(tmp: str | os.PathLike, path: str | os.PathLike, durable: bool = True) -> Path:
+    """Move a finished `tmp` (in `path`'s folder) onto `path` atomically (fsynced when `durable`)."""
+    if durable:
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+    os.replace(tmp, path)
+    if durable:
+        fsync_dir(Path(path).parent)
+    return Path(path)
+
+
 @contextmanager
 def atomic_path(
     path: str | os.PathLike, durable: bool = True, keep_suffix: bool = False
@@ -40,15 +51,10 @@ def atomic_path(
     tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{suffix}")
     try:
         yield tmp
-        if durable:
-            with open(tmp, "rb") as f:
-                os.fsync(f.fileno())
-        os.replace(tmp, path)
+        commit(tmp, path, durable)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    if durable:
-        fsync_dir(path.parent)
 
 
 def atomic_write(path: str | os.PathLike, data: str | bytes, durable: bool = True) -> Path:

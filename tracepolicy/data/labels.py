@@ -21,26 +21,37 @@ fixture poses of the demo's ``model_file`` (the fixture layout is a model parame
 Data without simulator states (LeRobot sets) is labelled from the gripper alone
 (``label_gripper_path``: grasp to release, the object taken to follow the fingers).
 
-Output: the sidecar ``{task}_demo.traces.hdf5`` described in docs/ARCHITECTURE.md, written through a
+Output: the sidecar ``{task}_demo.traces.hdf5`` (``tracepolicy.data.sidecar``), written through its
 ``.partial`` file that keeps finished demos, so an interrupted run resumes and the final file
-appears atomically (``os.replace``).
+appears atomically.
 """
 
 from __future__ import annotations
 
-import json
-import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
 import numpy as np
 
+from tracepolicy.data.sidecar import (
+    CAMERA,
+    DEFAULT_REQUERY_EVERY,
+    DemoLabels,
+    LabelError,
+    Stage,
+    file_attrs,
+    file_resolution,
+    is_complete,
+    is_current,
+    partial_path,
+    query_steps,
+    stages_from_attr,
+    task_of_file,
+    write_group,
+    writer,
+)
 from tracepolicy.traces import N_POINTS, make_trace, normalize
 
-LABELLER_VERSION = 2  # 2: settling is no stage; replays use the file's fixture poses
-CAMERA = "agentview"
-DEFAULT_REQUERY_EVERY = 15
 # A stage whose object's centre travels less than this (metres, path length) "barely moves": a
 # knob turning in place (its geoms sweep an arc, their centre stays) but not a drawer or a door.
 MIN_OBJECT_TRAVEL_M = 0.02
@@ -57,62 +68,7 @@ _ROBOT_PREFIXES = ("robot0_", "gripper0_", "mount0_")
 _MOVABLE_JOINTS = (0, 2, 3)  # mjJNT_FREE, mjJNT_SLIDE, mjJNT_HINGE
 
 
-class LabelError(ValueError):
-    """A demo that cannot be labelled; the message names the file, demo and what is wrong."""
-
-
 # ---------------------------------------------------------------- stages
-
-
-@dataclass
-class Stage:
-    """One stage of a demo: ``object`` (a MuJoCo body) is manipulated over steps ``start <= t < end``
-    (half-open, as the expert records it)."""
-
-    kind: str
-    object: str
-    target: str | None
-    start: int
-    end: int  # exclusive
-
-    def to_dict(self) -> dict:
-        return {
-            "kind": self.kind,
-            "object": self.object,
-            "target": self.target,
-            "start": int(self.start),
-            "end": int(self.end),
-        }
-
-
-def stages_from_attr(raw, num_steps: int, where: str = "demo") -> list[Stage]:
-    """Parse a ``tracepolicy_stages`` attribute (JSON string or list of dicts) and check its ranges."""
-    if isinstance(raw, bytes):
-        raw = raw.decode()
-    if isinstance(raw, str):
-        try:
-            raw = json.loads(raw)
-        except json.JSONDecodeError as e:
-            raise LabelError(f"{where}: tracepolicy_stages is not valid JSON ({e})") from e
-    if not isinstance(raw, list) or not raw:
-        raise LabelError(f"{where}: tracepolicy_stages must be a non-empty list, got {raw!r}")
-    stages = []
-    for i, s in enumerate(raw):
-        missing = {"kind", "object", "start", "end"} - set(s) if isinstance(s, dict) else {"all"}
-        if missing:
-            raise LabelError(f"{where}: tracepolicy_stages[{i}] lacks {sorted(missing)}: {s!r}")
-        st = Stage(
-            str(s["kind"]), str(s["object"]), s.get("target"), int(s["start"]), int(s["end"])
-        )
-        if not 0 <= st.start < st.end <= num_steps:
-            raise LabelError(
-                f"{where}: tracepolicy_stages[{i}] has steps [{st.start}, {st.end}); "
-                f"expected 0 <= start < end <= {num_steps} (the demo's length)"
-            )
-        if stages and st.start < stages[-1].end:
-            raise LabelError(f"{where}: tracepolicy_stages[{i}] overlaps the stage before it")
-        stages.append(st)
-    return stages
 
 
 def stage_of_steps(stages: list[Stage], num_steps: int) -> np.ndarray:
@@ -419,31 +375,6 @@ def detect_stages(track: Track) -> list[Stage]:
 # ---------------------------------------------------------------- labels
 
 
-@dataclass
-class DemoLabels:
-    """Labels of one demo (the sidecar's ``demo_i`` group) plus what produced each query's trace."""
-
-    trace_requery: np.ndarray  # (T, 8, 2) float32 normalised upright xy
-    query_step_requery: np.ndarray  # (T,) int32
-    trace_once: np.ndarray  # (T, 8, 2)
-    query_step_once: np.ndarray  # (T,)
-    stage_id: np.ndarray  # (T,) int32, the stage step t is in
-    fallback: np.ndarray  # (T,) bool, trace_requery[t] follows the gripper
-    fallback_once: np.ndarray  # (T,) bool, same for trace_once
-    stages: list[Stage]
-    # query step -> (pixel path the trace was made from, fallback?) for the checks
-    query_paths: dict[int, tuple[np.ndarray, bool]] = field(default_factory=dict, repr=False)
-    # stage -> pixel position where its object comes to rest: at the end of the last stage of an
-    # unbroken run of stages on that object (a stage cut short ends far from it)
-    rest_px: dict[int, np.ndarray] = field(default_factory=dict, repr=False)
-
-
-def query_steps_of(num_steps: int, requery_every: int | None) -> np.ndarray:
-    """q(t) for every step: 0 with a single query, else (t // K) * K."""
-    t = np.arange(num_steps, dtype=np.int32)
-    return np.zeros_like(t) if requery_every is None else (t // requery_every) * requery_every
-
-
 def label_track(
     track: Track,
     camera,
@@ -489,7 +420,7 @@ def label_track(
 
     out = {}
     for tag, k in (("requery", requery_every), ("once", None)):
-        q = query_steps_of(T, k)
+        q = query_steps(T, k)
         traces = np.empty((T, N_POINTS, 2), np.float32)
         fb = np.zeros(T, bool)
         for qs in np.unique(q):
@@ -779,111 +710,6 @@ def check_demo(
 # ---------------------------------------------------------------- files
 
 
-def task_of_file(data_attrs: dict, path: Path) -> tuple[str, int]:
-    """(suite, task id) of a demo file: ours record it; upstream files name their BDDL file."""
-    from tracepolicy.envs.libero import SUITES, task_names
-
-    if "tracepolicy_suite" in data_attrs and "tracepolicy_task_id" in data_attrs:
-        return str(data_attrs["tracepolicy_suite"]), int(data_attrs["tracepolicy_task_id"])
-    bddl = str(data_attrs.get("bddl_file_name", ""))
-    if not bddl:
-        raise LabelError(
-            f"{path}: data attrs have neither tracepolicy_suite/tracepolicy_task_id nor "
-            "bddl_file_name, so the task is unknown"
-        )
-    folder, stem = Path(bddl).parent.name, Path(bddl).stem
-    for suite in [folder] + [s for s in SUITES if s != folder]:
-        if suite in SUITES and stem in task_names(suite):
-            return suite, task_names(suite).index(stem)
-    raise LabelError(f"{path}: bddl_file_name {bddl!r} is no task of the LIBERO suites {SUITES}")
-
-
-def file_resolution(reader, path: Path) -> tuple[int, int]:
-    """Label resolution: the file's recorded resolution, else its agentview frames, else 128."""
-    res = reader.data_attrs.get("tracepolicy_resolution")
-    if isinstance(res, bytes | str):
-        try:
-            res = json.loads(res)  # write_demo_file JSON-encodes lists
-        except json.JSONDecodeError as e:
-            raise LabelError(f"{path}: tracepolicy_resolution {res!r} is not [H, W]") from e
-    if res is not None:
-        res = np.atleast_1d(np.asarray(res, dtype=int))
-        return (int(res[0]), int(res[-1]))
-    g = reader._data[reader.demo_keys[0]]["obs"]
-    if "agentview_rgb" in g:
-        return tuple(int(v) for v in g["agentview_rgb"].shape[1:3])
-    return (128, 128)
-
-
-def _file_attrs(path: Path, requery_every: int, resolution, suite: str, task_id: int) -> dict:
-    st = path.stat()
-    return {
-        "camera": CAMERA,
-        "image_convention": "upright",
-        "coords": "normalized_xy",
-        "requery_every": int(requery_every),
-        "source_file": str(path.name),
-        "labeller_version": LABELLER_VERSION,
-        "resolution": np.asarray(resolution, dtype=np.int64),
-        "source_size": int(st.st_size),
-        "source_mtime_ns": int(st.st_mtime_ns),
-        "suite": suite,
-        "task_id": int(task_id),
-    }
-
-
-def _attrs_match(f: h5py.File, attrs: dict) -> bool:
-    for k, v in attrs.items():
-        if k not in f.attrs:
-            return False
-        have = f.attrs[k]
-        if isinstance(have, bytes):
-            have = have.decode()
-        if not np.array_equal(np.asarray(have), np.asarray(v)):
-            return False
-    return True
-
-
-def write_labels_group(f: h5py.File, key: str, labels: DemoLabels) -> None:
-    """One demo's (or episode's) labels as group ``key`` of an open sidecar, ``complete`` last."""
-    if key in f:
-        del f[key]
-    g = f.create_group(key)
-    g.create_dataset("trace_requery", data=labels.trace_requery.astype(np.float32))
-    g.create_dataset("query_step_requery", data=labels.query_step_requery.astype(np.int32))
-    g.create_dataset("trace_once", data=labels.trace_once.astype(np.float32))
-    g.create_dataset("query_step_once", data=labels.query_step_once.astype(np.int32))
-    g.create_dataset("stage_id", data=labels.stage_id.astype(np.int32))
-    g.create_dataset("fallback", data=labels.fallback.astype(bool))
-    g.create_dataset("fallback_once", data=labels.fallback_once.astype(bool))
-    g.attrs["stages"] = json.dumps([s.to_dict() for s in labels.stages])
-    g.attrs["complete"] = True  # written last: a group without it is from an interrupted run
-
-
-def sidecar_is_current(demo_path, sidecar=None, requery_every: int = DEFAULT_REQUERY_EVERY) -> bool:
-    """True when the sidecar exists, was made from this very file with these settings, and is whole."""
-    from tracepolicy.data.hdf5 import DemoFileReader
-    from tracepolicy.paths import trace_sidecar
-
-    demo_path = Path(demo_path)
-    sidecar = Path(sidecar) if sidecar else trace_sidecar(demo_path)
-    if not sidecar.is_file():
-        return False
-    with DemoFileReader(demo_path, validate=False) as reader:
-        suite, task_id = task_of_file(reader.data_attrs, demo_path)
-        attrs = _file_attrs(
-            demo_path, requery_every, file_resolution(reader, demo_path), suite, task_id
-        )
-        keys = reader.demo_keys
-    try:
-        with h5py.File(sidecar, "r") as f:
-            return _attrs_match(f, attrs) and all(
-                k in f and f[k].attrs.get("complete", False) for k in keys
-            )
-    except OSError:
-        return False
-
-
 def label_file(
     demo_path,
     sidecar=None,
@@ -907,22 +733,15 @@ def label_file(
     sidecar = Path(sidecar) if sidecar else trace_sidecar(demo_path)
     if sidecar.resolve() == demo_path.resolve():
         raise LabelError(f"{demo_path}: the sidecar must not be the demo file itself")
-    if not force and not check and sidecar_is_current(demo_path, sidecar, requery_every):
+    if not force and not check and is_current(demo_path, sidecar, requery_every):
         return sidecar, []
     checks: list[LabelCheck] = []
     with DemoFileReader(demo_path) as reader:
         suite, task_id = task_of_file(reader.data_attrs, demo_path)
         resolution = file_resolution(reader, demo_path)
-        attrs = _file_attrs(demo_path, requery_every, resolution, suite, task_id)
-        partial = sidecar.with_name(sidecar.name + ".partial")
-        if partial.exists():
-            try:
-                with h5py.File(partial, "r") as f:
-                    stale = force or not _attrs_match(f, attrs)
-            except OSError:
-                stale = True
-            if stale:
-                partial.unlink()
+        attrs = file_attrs(demo_path, requery_every, resolution, suite, task_id)
+        if force:
+            partial_path(sidecar).unlink(missing_ok=True)
         own_env = env is None
         if own_env:
             env = LiberoEnv(
@@ -939,14 +758,9 @@ def label_file(
             )
         try:
             goal_targets = goal_targets_from_problem(env.robosuite_env, env.sim.model._model)
-            with h5py.File(partial, "a") as f:
-                for k, v in attrs.items():
-                    f.attrs[k] = v
-                todo = [
-                    k
-                    for k in reader.demo_keys
-                    if check or not (k in f and f[k].attrs.get("complete", False))
-                ]
+            # resume: the complete groups of an interrupted run with these attrs are kept
+            with writer(sidecar, attrs, resume=True) as f:
+                todo = [k for k in reader.demo_keys if check or not is_complete(f, k)]
                 for key in tqdm(todo, desc=f"label {demo_path.name}", disable=not progress):
                     demo_attrs = reader.demo_attrs(key)
                     states = reader._group(key)["states"][()]
@@ -968,9 +782,8 @@ def label_file(
                         raise LabelError(f"{where}: {e}") from e
                     if check:
                         checks += check_demo(env, states, labels, key, tol_px)
-                    write_labels_group(f, key, labels)
+                    write_group(f, key, labels)
                     f.flush()
-            os.replace(partial, sidecar)
         finally:
             if own_env:
                 env.close()

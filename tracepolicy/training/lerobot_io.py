@@ -28,9 +28,10 @@ import numpy as np
 import torch
 from omegaconf import MISSING
 
+from tracepolicy.data import sidecar
 from tracepolicy.data.hdf5 import DemoFileReader
 from tracepolicy.errors import BadFileError, ConfigError, OutputExistsError
-from tracepolicy.images import from_upright, to_upright
+from tracepolicy.images import from_upright, resize_frames, to_upright
 from tracepolicy.paths import trace_sidecar
 from tracepolicy.training.augment import TraceAugmentation
 from tracepolicy.training.dataset import (
@@ -39,8 +40,6 @@ from tracepolicy.training.dataset import (
     TRACE_POINTS,
     normalisation_stats,
     read_instruction,
-    resize_frames,
-    trace_key,
 )
 
 # The public LIBERO sets' feature names: HuggingFaceVLA/libero names the wrist camera ``image2``,
@@ -130,7 +129,7 @@ class LeRobotLiberoDataset:
         self.image_convention = image_convention
         self.augmentation = augmentation or TraceAugmentation()
         self.requery_every = requery_every
-        self.trace_key = trace_key(requery_every)
+        self.trace_key = sidecar.trace_key(requery_every)
 
         columns = self.lerobot.hf_dataset.select_columns(
             ["episode_index", "frame_index", "task_index", self.action_key, self.state_key]
@@ -189,32 +188,17 @@ class LeRobotLiberoDataset:
                     f"'{self.trace_key}' rows per frame; train with trace=none to go without)"
                 )
             return trace, valid
-        with h5py.File(path, "r") as f:
+        with sidecar.open_sidecar(path, self.requery_every) as f:
             if "render_profile" in f.attrs:
                 self.render_profile = str(f.attrs["render_profile"])
-            for attr, expected in (("image_convention", "upright"), ("coords", "normalized_xy")):
-                got = f.attrs.get(attr)
-                got = got.decode() if isinstance(got, bytes) else got
-                if got != expected:
-                    raise ValueError(f"{path}: attr '{attr}' is {got!r}; expected {expected!r}")
-            if (
-                self.requery_every is not None
-                and int(f.attrs.get("requery_every", -1)) != self.requery_every
-            ):
-                raise ValueError(
-                    f"{path}: labelled with requery_every={f.attrs.get('requery_every')!r}; "
-                    f"training asks for {self.requery_every}"
-                )
             for ep in np.unique(self.episode_index):
                 rows = np.flatnonzero(self.episode_index == ep)
-                key = f"{_episode_group(ep)}/{self.trace_key}"
-                if key not in f:
-                    raise KeyError(f"{path}: missing '{key}' for episode {ep}")
-                values = f[key][()]
+                values = sidecar.read(f, _episode_group(ep), self.trace_key)
                 frames = self.frame_index[rows]
                 if frames.max() >= len(values):
-                    raise ValueError(
-                        f"{path}: '{key}' has {len(values)} rows; episode {ep} has frame {frames.max()}"
+                    raise sidecar.SidecarError(
+                        f"{path}: '{_episode_group(ep)}/{self.trace_key}' has {len(values)} rows; "
+                        f"episode {ep} has frame {frames.max()}"
                     )
                 trace[rows] = values[frames]
         valid = np.isfinite(trace).all(axis=(1, 2))
@@ -338,9 +322,7 @@ def export_lerobot(
                 use_videos=use_videos,
             )
             traces_out = h5py.File(tmp / TRACES_FILE, "w")
-            traces_out.attrs.update(
-                camera="agentview", image_convention="upright", coords="normalized_xy"
-            )
+            traces_out.attrs.update(sidecar.FORMAT)
             episode = 0
             total = sum(r.num_demos for r in readers)
             with tqdm(
@@ -350,10 +332,11 @@ def export_lerobot(
                     if reader.render_profile:
                         traces_out.attrs["render_profile"] = reader.render_profile
                     instruction = read_instruction(reader)
-                    sidecar = trace_sidecar(reader.path)
-                    labels = h5py.File(sidecar, "r") if sidecar.is_file() else None
-                    if labels is not None and "requery_every" in labels.attrs:
-                        traces_out.attrs["requery_every"] = labels.attrs["requery_every"]
+                    source = trace_sidecar(reader.path)
+                    labels = h5py.File(source, "r") if source.is_file() else None
+                    if labels is not None and sidecar.ATTR_REQUERY_EVERY in labels.attrs:
+                        k = labels.attrs[sidecar.ATTR_REQUERY_EVERY]
+                        traces_out.attrs[sidecar.ATTR_REQUERY_EVERY] = k
                     for key in reader.demo_keys:
                         demo = reader.demo(
                             key, obs_keys=[CAMERA_HDF5_KEYS[c] for c in cameras] + list(STATE_KEYS)
@@ -465,12 +448,7 @@ def label_lerobot(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm.auto import tqdm
 
-    from tracepolicy.data.labels import (
-        CAMERA,
-        LABELLER_VERSION,
-        label_gripper_path,
-        write_labels_group,
-    )
+    from tracepolicy.data.labels import label_gripper_path
     from tracepolicy.data.scene_camera import scene_projection
 
     root = Path(root)
@@ -494,49 +472,39 @@ def label_lerobot(
             f"{root}: '{state_key}' is {state.shape[1]}-D and '{action_key}' "
             f"{action.shape[1]}-D; expected eef position first and 7-D LIBERO actions"
         )
-    partial = out.with_name(out.name + ".partial")
+    attrs = {
+        **sidecar.FORMAT,
+        sidecar.ATTR_REQUERY_EVERY: int(requery_every),
+        sidecar.ATTR_RESOLUTION: np.asarray([resolution, resolution], dtype=np.int64),
+        "labeller": "gripper_path",
+        sidecar.ATTR_LABELLER_VERSION: sidecar.LABELLER_VERSION,
+        "source_file": str(root),
+    }
     cameras, skipped = {}, 0
-    try:
-        with h5py.File(partial, "w") as f:
-            f.attrs.update(
-                camera="agentview",
-                image_convention="upright",
-                coords="normalized_xy",
-                requery_every=int(requery_every),
-                resolution=np.asarray([resolution, resolution], dtype=np.int64),
-                labeller="gripper_path",
-                labeller_version=LABELLER_VERSION,
-                source_file=str(root),
-            )
-            for ep in tqdm(np.unique(episode), desc="label episodes", disable=not progress):
-                rows = np.flatnonzero(episode == ep)
-                rows = rows[np.argsort(frame[rows])]
-                if not np.array_equal(frame[rows], np.arange(len(rows))):
-                    raise BadFileError(f"{root}: episode {ep} has frame indices other than 0..T-1")
-                instruction = task_of[int(task_index[rows[0]])]
-                try:
-                    scene = task_of_instruction(instruction, suite)
-                except ConfigError:
-                    if suite is None:
-                        raise
-                    skipped += 1  # the public sets mix the suites: label only the one asked for
-                    continue
-                matrix = scene_projection(*scene, CAMERA)
-                cam = SceneCamera(matrix, resolution, resolution)
-                cameras[f"{scene[0]}/{scene[1]}"] = matrix.tolist()
-                labels = label_gripper_path(
-                    state[rows, :3], action[rows, 6] > 0, cam, requery_every
-                )
-                key = _episode_group(ep)
-                write_labels_group(f, key, labels)
-                f[key].attrs["camera_task"] = f"{scene[0]}/{scene[1]}"
-            if not cameras:
-                raise ConfigError(f"{root}: no episode has an instruction of {suite}")
-            f.attrs["camera_models"] = json.dumps(cameras)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
-    os.replace(partial, out)
+    with sidecar.writer(out, attrs) as f:
+        for ep in tqdm(np.unique(episode), desc="label episodes", disable=not progress):
+            rows = np.flatnonzero(episode == ep)
+            rows = rows[np.argsort(frame[rows])]
+            if not np.array_equal(frame[rows], np.arange(len(rows))):
+                raise BadFileError(f"{root}: episode {ep} has frame indices other than 0..T-1")
+            instruction = task_of[int(task_index[rows[0]])]
+            try:
+                scene = task_of_instruction(instruction, suite)
+            except ConfigError:
+                if suite is None:
+                    raise
+                skipped += 1  # the public sets mix the suites: label only the one asked for
+                continue
+            matrix = scene_projection(*scene, sidecar.CAMERA)
+            cam = SceneCamera(matrix, resolution, resolution)
+            cameras[f"{scene[0]}/{scene[1]}"] = matrix.tolist()
+            labels = label_gripper_path(state[rows, :3], action[rows, 6] > 0, cam, requery_every)
+            key = _episode_group(ep)
+            sidecar.write_group(f, key, labels)
+            f[key].attrs["camera_task"] = f"{scene[0]}/{scene[1]}"
+        if not cameras:
+            raise ConfigError(f"{root}: no episode has an instruction of {suite}")
+        f.attrs["camera_models"] = json.dumps(cameras)
     if skipped:
         print(f"label-lerobot: {skipped} episodes of other suites than {suite} left unlabelled")
     return out

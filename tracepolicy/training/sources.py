@@ -8,11 +8,12 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from tracepolicy.data.sidecar import trace_key
 from tracepolicy.errors import ConfigError, MissingFileError
 from tracepolicy.paths import dataset_dir
 from tracepolicy.training.augment import TraceAugmentation
 from tracepolicy.training.config import episode_limit, requery_every
-from tracepolicy.training.dataset import DemoDataset, trace_key
+from tracepolicy.training.dataset import DemoDataset
 
 
 def suite_tasks(cfg: DictConfig) -> list[int]:
@@ -135,12 +136,12 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
             print(f"warning: no demos for {cfg.suite.name} tasks {absent}: training without them")
             files = [f for f in files if f.is_file()]
     if need_traces and cfg.data.generate:
-        from tracepolicy.data import labels
+        from tracepolicy.data import labels, sidecar
 
         # label_file skips an up-to-date sidecar and relabels a stale one (another requery_every).
-        k = requery_every(cfg) or labels.DEFAULT_REQUERY_EVERY
+        k = requery_every(cfg) or sidecar.DEFAULT_REQUERY_EVERY
         for f in files:
-            if not labels.sidecar_is_current(f, requery_every=k):
+            if not sidecar.is_current(f, requery_every=k):
                 print(f"labelling traces of {f} ...")
                 labels.label_file(f, requery_every=k, progress=cfg.progress)
     return files
