@@ -20,7 +20,6 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -35,8 +34,10 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm import tqdm
 
+from tracepolicy.data import sidecar
 from tracepolicy.data.hdf5 import DemoFileReader
-from tracepolicy.images import to_upright
+from tracepolicy.images import resize_frames, to_upright
+from tracepolicy.io import atomic_path, atomic_write
 from tracepolicy.paths import trace_sidecar
 
 from .base import N_POINTS, PlanContext, Planner, PlanRequest, Trace, check_image
@@ -106,15 +107,6 @@ def file_instruction(data_attrs: dict, path: Path) -> str:
     )
 
 
-def resize_images(images: np.ndarray, size: int) -> np.ndarray:
-    """(N, H, W, 3) uint8 -> (N, size, size, 3) uint8 with area-style antialiasing."""
-    if images.shape[1:3] == (size, size):
-        return np.ascontiguousarray(images)
-    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float()
-    x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
-    return x.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).numpy()
-
-
 def load_samples(
     paths: Iterable[str | os.PathLike], image_size: int, camera_key: str = "agentview_rgb"
 ) -> TraceSamples:
@@ -123,28 +115,23 @@ def load_samples(
     resolution = None
     files = demo_files(paths)
     for path in tqdm(files, desc="loading demos", unit="file"):
-        sidecar = trace_sidecar(path)
-        if not sidecar.is_file():
+        labels_path = trace_sidecar(path)
+        if not labels_path.is_file():
             raise FileNotFoundError(
-                f"{path}: no trace label sidecar {sidecar.name}; run `python -m tracepolicy.data label` first"
+                f"{path}: no trace label sidecar {labels_path.name}; run `python -m tracepolicy.data label` first"
             )
         # The reader validates the layout; frames are read straight from the official layout so
         # only the query frames are decompressed.
         with (
             DemoFileReader(path) as reader,
             h5py.File(path, "r") as raw,
-            h5py.File(sidecar, "r") as labels,
+            sidecar.open_sidecar(labels_path) as labels,
         ):
-            if labels.attrs.get("coords", "normalized_xy") != "normalized_xy":
-                raise ValueError(
-                    f"{sidecar}: coords {labels.attrs['coords']!r}, expected 'normalized_xy'"
-                )
             instruction = file_instruction(reader.data_attrs, path)
             for key in reader.demo_keys:
-                if key not in labels or not labels[key].attrs.get("complete", False):
+                if not sidecar.is_complete(labels, key):
                     continue  # unlabelled, or an interrupted labelling run
-                g = labels[key]
-                q = g["query_step_requery"][()]
+                q = sidecar.read(labels, key, sidecar.QUERY_STEP_REQUERY)
                 t_query = np.flatnonzero(q == np.arange(len(q)))
                 if camera_key not in raw["data"][key]["obs"]:
                     raise ValueError(f"{path}: data/{key}/obs has no {camera_key!r}")
@@ -164,11 +151,11 @@ def load_samples(
                 frame_imgs = to_upright(
                     np.stack([frames[int(t)] for t in t_query]), reader.image_convention
                 )
-                tr = g["trace_requery"][t_query.tolist()]
+                tr = labels[key][sidecar.TRACE_REQUERY][t_query.tolist()]
                 ok = np.all(np.isfinite(tr), axis=(1, 2))
                 attrs = reader.demo_attrs(key)
                 init_id = int(attrs.get("init_state_id", int(key.split("_")[1])))
-                images.append(resize_images(frame_imgs[ok], image_size))
+                images.append(resize_frames(frame_imgs[ok], image_size))
                 traces.append(tr[ok].astype(np.float32))
                 instructions += [instruction] * int(ok.sum())
                 inits.append(np.full(int(ok.sum()), init_id))
@@ -323,21 +310,10 @@ def pixel_errors(
 # ---------------------------------------------------------------- checkpoint
 
 
-def _atomic_write_bytes(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save_checkpoint(out: Path, model: TracePredictor, info: dict[str, Any]) -> None:
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
-    _atomic_write_bytes(out / "model.safetensors", lambda p: save_file(state, p))
+    with atomic_path(out / "model.safetensors") as tmp:
+        save_file(state, tmp)
     config = {
         "version": CHECKPOINT_VERSION,
         "planner": "learned",
@@ -346,9 +322,7 @@ def save_checkpoint(out: Path, model: TracePredictor, info: dict[str, Any]) -> N
         "coords": "normalized_xy",
         **info,
     }
-    _atomic_write_bytes(
-        out / "config.json", lambda p: Path(p).write_text(json.dumps(config, indent=2))
-    )
+    atomic_write(out / "config.json", json.dumps(config, indent=2))
 
 
 def load_model(checkpoint: str | os.PathLike, device: str = "cpu") -> tuple[TracePredictor, dict]:
@@ -471,7 +445,8 @@ def train(
     def save(step: int, metrics: dict) -> None:
         save_checkpoint(out, model, info(step, metrics))
         payload = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step}
-        _atomic_write_bytes(state_path, lambda p: torch.save(payload, p))
+        with atomic_path(state_path) as tmp:
+            torch.save(payload, tmp)
 
     metrics: dict[str, Any] = {}
     bar = tqdm(
@@ -563,7 +538,7 @@ class LearnedPlanner(Planner):
             return []
         t0 = time.perf_counter()
         size = self.model.cfg.image_size
-        imgs = np.stack([resize_images(check_image(r.image)[None], size)[0] for r in requests])
+        imgs = np.stack([resize_frames(check_image(r.image)[None], size)[0] for r in requests])
         with torch.inference_mode():
             pts = self.model(
                 torch.from_numpy(imgs).to(self.model.film.weight.device),

@@ -30,8 +30,9 @@ from tracepolicy.batch_keys import (
     TRACE_VALID,
     image_key,
 )
+from tracepolicy.data import sidecar
 from tracepolicy.data.hdf5 import DemoFileError, DemoFileReader
-from tracepolicy.images import resize_frames, to_upright  # lerobot_io imports resize_frames here
+from tracepolicy.images import resize_frames, to_upright
 from tracepolicy.paths import trace_sidecar
 from tracepolicy.training.augment import TraceAugmentation
 
@@ -39,12 +40,7 @@ from tracepolicy.training.augment import TraceAugmentation
 CAMERA_HDF5_KEYS = {"agentview": "agentview_rgb", "robot0_eye_in_hand": "eye_in_hand_rgb"}
 # The policy's 8-D state, in this order.
 STATE_KEYS = ("ee_pos", "ee_ori", "gripper_states")
-TRACE_POINTS = 8
-
-
-def trace_key(requery_every: int | None) -> str:
-    """Which sidecar label matches a query schedule: one query at t = 0, or one every K steps."""
-    return "trace_once" if requery_every is None else "trace_requery"
+TRACE_POINTS = sidecar.TRACE_POINTS
 
 
 def read_instruction(reader: DemoFileReader) -> str:
@@ -118,7 +114,7 @@ class DemoDataset:
         self.image_size = int(image_size)
         self.layout = SampleLayout(n_obs_steps, horizon)
         self.requery_every = requery_every
-        self.trace_key = trace_key(requery_every)
+        self.trace_key = sidecar.trace_key(requery_every)
         self.augmentation = augmentation or TraceAugmentation()
         self._load(max_demos_per_file, require_traces, progress)
 
@@ -182,9 +178,7 @@ class DemoDataset:
                     self.state[sl] = np.concatenate([demo.obs[k] for k in STATE_KEYS], axis=1)
                     self.action[sl] = demo.actions
                     if traces is not None:
-                        self.trace[sl], self.trace_valid[sl] = self._read_trace(
-                            traces, path, key, length
-                        )
+                        self.trace[sl], self.trace_valid[sl] = self._read_trace(traces, key, length)
                     self.episode_start[sl] = pos
                     self.episode_length[sl] = length
                     self.episode_of_frame[sl] = len(self.episodes)
@@ -212,42 +206,10 @@ class DemoDataset:
                     f"path={demo_path}`, or train with trace=none)"
                 )
             return None
-        try:
-            f = h5py.File(path, "r")
-        except OSError as e:
-            raise DemoFileError(f"{path}: not a readable HDF5 trace sidecar ({e})") from e
-        for attr, expected in (
-            ("image_convention", "upright"),
-            ("coords", "normalized_xy"),
-            ("camera", "agentview"),
-        ):
-            got = f.attrs.get(attr)
-            got = got.decode() if isinstance(got, bytes) else got
-            if got != expected:
-                f.close()
-                raise DemoFileError(f"{path}: attr '{attr}' is {got!r}; expected {expected!r}")
-        if self.requery_every is not None:
-            k = f.attrs.get("requery_every")
-            k = None if k is None else int(k)
-            if k != int(self.requery_every):
-                f.close()
-                raise DemoFileError(
-                    f"{path}: labelled with requery_every={k!r}, but training asks for {self.requery_every}; "
-                    "relabel with that schedule"
-                )
-        return f
+        return sidecar.open_sidecar(path, self.requery_every)
 
-    def _read_trace(
-        self, f: h5py.File, path: Path, key: str, length: int
-    ) -> tuple[np.ndarray, np.ndarray]:
-        where = f"{f.filename}: {key}/{self.trace_key}"
-        if key not in f or self.trace_key not in f[key]:
-            raise DemoFileError(f"{where} is missing (sidecar of {path})")
-        trace = f[key][self.trace_key][()]
-        if trace.shape != (length, TRACE_POINTS, 2):
-            raise DemoFileError(
-                f"{where} has shape {trace.shape}; expected ({length}, {TRACE_POINTS}, 2)"
-            )
+    def _read_trace(self, f: h5py.File, key: str, length: int) -> tuple[np.ndarray, np.ndarray]:
+        trace = sidecar.read(f, key, self.trace_key, length)
         valid = np.isfinite(trace).all(axis=(1, 2))
         return np.where(valid[:, None, None], trace, 0.0).astype(np.float32), valid
 
