@@ -3,12 +3,12 @@
 import h5py
 import numpy as np
 import pytest
+from fixtures import write_tiny_suite
 
 from tracepolicy.data.hdf5 import DemoFileError, DemoFileReader
 from tracepolicy.paths import trace_sidecar
 from tracepolicy.training.augment import TraceAugmentation
 from tracepolicy.training.dataset import BatchIndexSampler, DemoDataset
-from tracepolicy.training.fixtures import write_tiny_suite
 
 LENGTHS = (20, 27)
 

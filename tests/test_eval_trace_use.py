@@ -4,13 +4,13 @@ import json
 
 import pytest
 import torch
+from fixtures import write_tiny_suite
 from tracepolicy.envs.libero import get_task
 
 from tracepolicy.eval.cli import main
 from tracepolicy.eval.trace_use import trace_use
 from tracepolicy.policy import PolicyConfig, TracePolicy
 from tracepolicy.training.checkpoint import save_checkpoint
-from tracepolicy.training.fixtures import write_tiny_suite
 
 TASKS = (0, 1)
 STATS = {

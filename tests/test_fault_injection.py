@@ -44,7 +44,7 @@ def _run_with_kills(cmd, done, delays, cwd=ROOT):
 
 
 def test_training_killed_at_random_points_resumes_bitwise(tmp_path):
-    from tracepolicy.training.fixtures import write_tiny_suite
+    from fixtures import write_tiny_suite
 
     write_tiny_suite(tmp_path / "demos", tasks=(0, 1), lengths=(20, 27), size=64)
     args = [

@@ -7,8 +7,9 @@ import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+from fixtures import write_tiny_suite  # noqa: E402
+
 from tracepolicy.training.dataset import DemoDataset  # noqa: E402
-from tracepolicy.training.fixtures import write_tiny_suite  # noqa: E402
 from tracepolicy.training.lerobot_io import LeRobotLiberoDataset, export_lerobot  # noqa: E402
 
 

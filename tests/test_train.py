@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from fixtures import write_tiny_suite
 from hydra import compose, initialize_config_dir
 from hydra.errors import MissingConfigException
 from omegaconf import OmegaConf
@@ -15,7 +16,6 @@ from tracepolicy.envs.libero import EPISODE_LIMITS
 from tracepolicy.training.checkpoint import load_policy
 from tracepolicy.training.config import check_config, episode_limit, register_configs
 from tracepolicy.training.dataset import DemoDataset
-from tracepolicy.training.fixtures import write_tiny_suite
 from tracepolicy.training.loop import NonFiniteLossError, train, train_step
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

@@ -7,10 +7,10 @@ import socket
 import pytest
 import torch
 import torch.multiprocessing as mp
+from fixtures import write_tiny_suite
 from torch import nn
 
 from tracepolicy.training.dataset import BatchIndexSampler, DemoDataset
-from tracepolicy.training.fixtures import write_tiny_suite
 from tracepolicy.training.loop import LossModule, init_distributed, train_step
 
 STEPS, PER_RANK = 5, 6

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from fixtures import write_tiny_suite
 
 from tracepolicy.errors import BadFileError, UserError, report_user_errors
 from tracepolicy.eval.records import EpisodeLog
 from tracepolicy.policy import PolicyConfig, TracePolicy
 from tracepolicy.training.checkpoint import load_checkpoint, save_checkpoint
 from tracepolicy.training.dataset import DemoDataset
-from tracepolicy.training.fixtures import write_tiny_suite
 
 ROOT = Path(__file__).resolve().parents[1]
 STATS = {

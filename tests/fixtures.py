@@ -1,4 +1,4 @@
-"""Small demo files in the official layout, with trace sidecars, for tests and quick experiments.
+"""Small demo files in the official layout, with trace sidecars, for the tests and benchmarks.
 
 The files are real (``write_demo_file``, the sidecar layout of docs/ARCHITECTURE.md) with the real
 array shapes; only the content is synthetic: a bright square that moves with a smooth action signal,
@@ -7,13 +7,12 @@ so a policy can learn something from the images and the state.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
-import h5py
 import numpy as np
 
+from tracepolicy.data import sidecar
 from tracepolicy.data.hdf5 import DemoData, write_demo_file
 from tracepolicy.images import from_upright
 from tracepolicy.paths import trace_sidecar
@@ -71,17 +70,12 @@ def synthetic_demo(
 def _traces_from_path(path: np.ndarray, requery_every: int | None) -> tuple[np.ndarray, np.ndarray]:
     from tracepolicy.traces import resample_arc_length
 
-    length = len(path)
-    query = (
-        np.zeros(length, np.int32)
-        if requery_every is None
-        else (np.arange(length) // requery_every) * requery_every
-    )
-    out = np.empty((length, 8, 2), np.float32)
+    query = sidecar.query_steps(len(path), requery_every)
+    out = np.empty((len(path), 8, 2), np.float32)
     for q in np.unique(query):
         rest = path[q:] if len(path[q:]) > 1 else np.repeat(path[q:], 2, axis=0)
         out[query == q] = resample_arc_length(rest, 8)
-    return out, query.astype(np.int32)
+    return out, query
 
 
 def write_sidecar(
@@ -89,26 +83,28 @@ def write_sidecar(
 ) -> Path:
     """A trace sidecar in the documented layout for per-demo object paths (normalised, upright)."""
     out = trace_sidecar(demo_path)
-    tmp = out.with_name(out.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
-        f.attrs.update(
-            camera="agentview",
-            image_convention="upright",
-            coords="normalized_xy",
-            requery_every=requery_every,
-            source_file=str(demo_path),
-            labeller_version=0,
-        )
+    attrs = {
+        **sidecar.FORMAT,
+        sidecar.ATTR_REQUERY_EVERY: requery_every,
+        "source_file": str(demo_path),
+        sidecar.ATTR_LABELLER_VERSION: 0,
+    }
+    with sidecar.writer(out, attrs) as f:
         for i, path in enumerate(paths):
-            g = f.create_group(f"demo_{i}")
-            g["trace_requery"], g["query_step_requery"] = _traces_from_path(path, requery_every)
-            g["trace_once"], g["query_step_once"] = _traces_from_path(path, None)
-            g["stage_id"] = np.zeros(len(path), np.int32)
-            g["fallback"] = np.zeros(len(path), bool)
-            g.attrs["stages"] = json.dumps(
-                [{"kind": "move", "object": "square", "start": 0, "end": len(path)}]
+            trace_requery, query_requery = _traces_from_path(path, requery_every)
+            trace_once, query_once = _traces_from_path(path, None)
+            no_fallback = np.zeros(len(path), bool)
+            labels = sidecar.DemoLabels(
+                trace_requery,
+                query_requery,
+                trace_once,
+                query_once,
+                stage_id=np.zeros(len(path), np.int32),
+                fallback=no_fallback,
+                fallback_once=no_fallback,
+                stages=[sidecar.Stage("move", "square", None, 0, len(path))],
             )
-    os.replace(tmp, out)
+            sidecar.write_group(f, f"demo_{i}", labels)
     return out
 
 
