@@ -1,8 +1,8 @@
 """When a planner is asked, which trace a policy sees in between, and what a failed query does.
 
-The rule is the one the training labels follow (docs/ARCHITECTURE.md, "Episode timing"): query at
-t = 0; with re-query every K steps the trace at step t comes from the query at q(t) = (t // K) * K;
-with a single query q(t) = 0.
+The rule is the one the training labels follow (``tracepolicy.data.sidecar.query_step``,
+docs/ARCHITECTURE.md, "Episode timing"): query at t = 0; with re-query every K steps the trace at
+step t comes from the query at q(t) = (t // K) * K; with a single query q(t) = 0.
 """
 
 from __future__ import annotations
@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+from tracepolicy.data.sidecar import query_step
 
 from .base import FAILURE_KINDS, Trace
 
@@ -31,7 +33,7 @@ class TraceSchedule:
     def query_step(self, t: int) -> int:
         if t < 0:
             raise ValueError(f"policy step must be >= 0, got {t}")
-        return 0 if self.requery_every is None else (t // self.requery_every) * self.requery_every
+        return query_step(t, self.requery_every)
 
     def is_query_step(self, t: int) -> bool:
         return self.query_step(t) == t
