@@ -523,8 +523,8 @@ def trace_pixel_errors(
                 raise BadFileError(f"{reference}: no '{key}' (the candidate {candidate} has one)")
             task = cand[key].attrs.get("camera_task", "unknown/0")
             suite = (task.decode() if isinstance(task, bytes) else str(task)).split("/")[0]
-            for name in ("trace_requery", "trace_once"):
-                a, b = ref[key][name][()], cand[key][name][()]
+            for name in (sidecar.TRACE_REQUERY, sidecar.TRACE_ONCE):
+                a, b = sidecar.read(ref, key, name), sidecar.read(cand, key, name)
                 if a.shape != b.shape:
                     raise BadFileError(
                         f"'{key}/{name}': {a.shape} in {reference}, {b.shape} in {candidate}"
@@ -550,7 +550,7 @@ def error_table(errors: dict, resolution: int = 128) -> str:
         "| --- | --- | --- | --- | --- |",
     ]
     for suite, e in errors.items():
-        r, o = e["trace_requery"], e["trace_once"]
+        r, o = e[sidecar.TRACE_REQUERY], e[sidecar.TRACE_ONCE]
         lines.append(
             f"| {suite} | {r['episodes']} | {r['frames']} | {r['median_px']:.1f} / "
             f"{r['p90_px']:.1f} | {o['median_px']:.1f} / {o['p90_px']:.1f} |"
