@@ -22,7 +22,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from tracepolicy.data.hdf5 import DemoFileError
+from tracepolicy.data.hdf5 import DemoFileError, DemoFileReader
 from tracepolicy.io import commit
 
 LABELLER_VERSION = 2  # 2: settling is no stage; replays use the file's fixture poses
@@ -223,8 +223,6 @@ def is_complete(f: h5py.File, key: str) -> bool:
 
 def source_attrs(demo_path: Path, requery_every: int) -> tuple[dict, list[str]]:
     """(the sidecar file attrs for ``demo_path`` at this schedule, the file's demo keys)."""
-    from tracepolicy.data.hdf5 import DemoFileReader
-
     with DemoFileReader(demo_path, validate=False) as reader:
         suite, task_id = task_of_file(reader.data_attrs, demo_path)
         resolution = file_resolution(reader, demo_path)
@@ -303,16 +301,14 @@ def write_group(f: h5py.File, key: str, labels: DemoLabels) -> None:
 # ---------------------------------------------------------------- read and validate
 
 
-def validate(
-    f: h5py.File, requery_every: int | None = None, fields: tuple[str, ...] = tuple(FORMAT)
-) -> None:
-    """Raise `SidecarError` unless the file attrs ``fields`` hold the documented values and, for a
-    re-query schedule, ``requery_every`` is the one asked for."""
-    for attr in fields:
+def validate(f: h5py.File, requery_every: int | None = None) -> None:
+    """Raise `SidecarError` unless the format attrs hold the documented values and, for a re-query
+    schedule, ``requery_every`` is the one asked for."""
+    for attr, expected in FORMAT.items():
         got = f.attrs.get(attr)
         got = got.decode() if isinstance(got, bytes) else got
-        if got != FORMAT[attr]:
-            raise SidecarError(f"{f.filename}: attr '{attr}' is {got!r}; expected {FORMAT[attr]!r}")
+        if got != expected:
+            raise SidecarError(f"{f.filename}: attr '{attr}' is {got!r}; expected {expected!r}")
     if requery_every is not None:
         k = f.attrs.get(ATTR_REQUERY_EVERY)
         k = None if k is None else int(k)
@@ -323,18 +319,14 @@ def validate(
             )
 
 
-def open_sidecar(
-    path: str | os.PathLike,
-    requery_every: int | None = None,
-    fields: tuple[str, ...] = tuple(FORMAT),
-) -> h5py.File:
+def open_sidecar(path: str | os.PathLike, requery_every: int | None = None) -> h5py.File:
     """The sidecar open for reading, validated (`validate`); the caller closes it."""
     try:
         f = h5py.File(path, "r")
     except OSError as e:
         raise SidecarError(f"{path}: not a readable HDF5 trace sidecar ({e})") from e
     try:
-        validate(f, requery_every, fields)
+        validate(f, requery_every)
     except BaseException:
         f.close()
         raise
