@@ -172,6 +172,7 @@ def test_bowl_under_an_open_drawer_is_pinched_square_to_its_wall(monkeypatch):
     # grasp chosen turns them 34 degrees, the hand leaning 17 degrees about them instead.
     from tracepolicy.data.experts import expert as expert_module
     from tracepolicy.data.experts.affordances import object_grasp
+    from tracepolicy.data.experts.stages import pick_place
 
     def finger_turn(g) -> float:
         radial = (g.pos[:2] - g.centre) / np.linalg.norm(g.pos[:2] - g.centre)
@@ -188,7 +189,7 @@ def test_bowl_under_an_open_drawer_is_pinched_square_to_its_wall(monkeypatch):
         assert ex._descent_penetration(g, obstacles) > 0.02  # the case this is about
         place = ex._resting_place(stage)
         square = ex._clear_grasp(g, obstacles, place)
-        monkeypatch.setattr(expert_module, "FINGER_TURN_COST", 1.0)
+        monkeypatch.setattr(pick_place, "FINGER_TURN_COST", 1.0)
         aslant = ex._clear_grasp(g, obstacles, place)
         assert finger_turn(aslant) > np.radians(40)
         assert finger_turn(square) < finger_turn(aslant) - np.radians(8)
@@ -389,6 +390,7 @@ def test_drawer_is_pushed_shut_clear_of_the_handle_above(monkeypatch):
     # the drawer shut, the hand's lower edge met the middle drawer's handle, 3 cm proud of the
     # front, and the drawer stopped 4 mm short. The check now keeps a 1 cm margin to the cabinet.
     from tracepolicy.data.experts import expert as expert_module
+    from tracepolicy.data.experts.stages import articulation
 
     with _opened("libero_10", 3) as env:
         ex = _expert_at(env, 27)
@@ -403,7 +405,7 @@ def test_drawer_is_pushed_shut_clear_of_the_handle_above(monkeypatch):
             expert_module.CLOSE_PITCH,
             expert_module.skills.yaw_for_fingers(np.array([-pull[1], pull[0]])),
         )
-        monkeypatch.setattr(expert_module, "SHUT_MARGIN", 0.0)
+        monkeypatch.setattr(articulation, "SHUT_MARGIN", 0.0)
         assert np.allclose(
             ex._push_spot(stage, handle, pull, mat), handle
         )  # the case this is about
