@@ -125,6 +125,12 @@ def _shortcut(pts: list, free: np.ndarray, lo: np.ndarray, nx: int, ny: int) -> 
                 return False
         return True
 
+    return shortcut(pts, clear)
+
+
+def shortcut(pts: list, clear) -> list:
+    """`pts` thinned to its first point and, from each point kept, the farthest later one that
+    `clear(a, b)` says the straight segment reaches."""
     out, i = [pts[0]], 0
     while i < len(pts) - 1:
         j = len(pts) - 1

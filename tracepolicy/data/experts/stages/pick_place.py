@@ -8,7 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .. import skills
+from .. import push, skills
 from ..affordances import (
     TILTED_DISH,
     Grasp,
@@ -296,13 +296,9 @@ class PickPlaceStages(StageBase):
             path.append(prev[path[-1]])
         pts = [lo + np.array(c) * cell for c in path[::-1]]
         pts[0], pts[-1] = start[:2], above[:2]
-        route, i = [], 0
-        while i < len(pts) - 1:  # shortcut: the farthest point reachable in a straight line
-            j = len(pts) - 1
-            while j > i + 1 and not segment_free(pts[i], pts[j]):
-                j -= 1
-            route.append(pts[j])
-            i = j
+        # Not `push.plan_route`: that one plans a disc's centre among footprint boxes, with
+        # clearance costs and a goal region; this one the turned hand at one height, to one cell.
+        route = push.shortcut(pts, segment_free)[1:]
         self.ctx.log.append(f"grasp route {np.round(route, 3).tolist()}")
         # Raised, the hand comes down only once it is over the grasp.
         return [np.array([*p, above[2]]) for p in (route if raised else route[:-1])]
