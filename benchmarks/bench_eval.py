@@ -2,7 +2,7 @@
 of the paper's full protocol (4 suites x 10 tasks x 50 episodes x 2 arms) on this machine.
 
 Baseline, measured in the same run: the naive loop (`env.step` renders every step, the policy
-pops actions from its queue via `select_action`). The harness renders only the frames the
+pops actions from its queue via `PolicyRunner.select_action`). The harness renders only the frames the
 policy reads (the last n_obs of each chunk), so the ratio is the saving of that design.
 
     python benchmarks/bench_eval.py                 # ~3 min on 2 cores
@@ -26,7 +26,7 @@ from tracepolicy.planners import Planner, Trace
 
 from tracepolicy.batch_keys import INSTRUCTION, STATE, TRACE, TRACE_VALID, image_key
 from tracepolicy.eval.harness import EvalSettings, evaluate
-from tracepolicy.policy import PolicyConfig, TracePolicy
+from tracepolicy.policy import PolicyConfig, PolicyRunner, TracePolicy
 
 SUITE, TASK = "libero_goal", 8
 PAPER_SUITES = ("libero_goal", "libero_spatial", "libero_object", "libero_10")
@@ -61,11 +61,11 @@ def naive_rollout(policy: TracePolicy, steps: int, resolution: int, profile: str
     )
     try:
         obs, _ = env.reset(options={"init_state_id": 0})
-        policy.reset()
+        runner = PolicyRunner(policy)
         trace = FixedTrace().plan(None, "")
         start = time.perf_counter()
         for _ in range(steps):
-            obs, *_ = env.step(policy.select_action(obs, trace))
+            obs, *_ = env.step(runner.select_action(obs, trace))
         return (time.perf_counter() - start) / steps
     finally:
         env.close()

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from tracepolicy import batch_keys as keys
-from tracepolicy.policy import PolicyConfig, TracePolicy
+from tracepolicy.policy import PolicyConfig, PolicyRunner, TracePolicy
 
 RESNET18_WIDTHS = [64, 128, 256, 512]
 CAMERAS = ["agentview", "robot0_eye_in_hand"]
@@ -173,13 +173,14 @@ def our_runner(cfg: PolicyConfig, b: int) -> Runner:
         "instruction": one[keys.INSTRUCTION][0],
     }
     trace = one[keys.TRACE][0].numpy()
+    rollout = PolicyRunner(policy)
     return Runner(
         policy,
         policy.compute_loss,
         our_batch(cfg, b, gen),
         lambda: policy.predict_action_chunk(one),
-        lambda: policy.select_action(obs, trace),
-        policy.reset,
+        lambda: rollout.select_action(obs, trace),
+        rollout.reset,
     )
 
 

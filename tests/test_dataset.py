@@ -147,7 +147,7 @@ def _no_sidecar(path, folder):
 
 def test_the_dataset_and_the_harness_batches_share_the_named_keys(dataset):
     from tracepolicy import batch_keys as K
-    from tracepolicy.eval.policies import ObsHistory, build_obs_batch
+    from tracepolicy.observations import ObsHistory, build_obs_batch
 
     images = {K.image_key(c) for c in dataset.cameras}
     observed = images | {K.STATE, K.TRACE, K.TRACE_VALID, K.INSTRUCTION}

@@ -1,4 +1,4 @@
-"""TracePolicy runtime API: the select_action queue, reset, and weights + stats round trip."""
+"""The rollout wrapper (PolicyRunner: the select_action queue, reset) and the weights + stats round trip."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from test_policy_model import INSTRUCTIONS, STATS, make_batch, tiny_config
 
-from tracepolicy.policy import TracePolicy
+from tracepolicy.policy import PolicyRunner, TracePolicy
 
 
 def env_obs(cfg, step: int) -> dict:
@@ -28,10 +28,11 @@ def test_select_action_runs_one_inference_per_chunk_and_pops_it_in_order():
     cfg = policy.cfg
     trace = np.linspace(0.1, 0.9, 16, dtype=np.float32).reshape(8, 2)
     gen = torch.Generator().manual_seed(5)
-    policy.reset()
+    runner = PolicyRunner(policy)
+    runner.reset()
     actions, counts = [], []
     for t in range(2 * cfg.n_action_steps + 1):
-        actions.append(policy.select_action(env_obs(cfg, t), trace, generator=gen))
+        actions.append(runner.select_action(env_obs(cfg, t), trace, generator=gen))
         counts.append(policy.inference_count)
     # Inference at t = 0, n_action_steps, 2 * n_action_steps and never in between.
     assert counts == [1] * 8 + [2] * 8 + [3]
@@ -66,8 +67,8 @@ def test_select_action_runs_one_inference_per_chunk_and_pops_it_in_order():
     np.testing.assert_array_equal(np.stack(actions[8:16]), chunk2.numpy())
 
     # reset() drops the queued actions: the next call predicts again.
-    policy.reset()
-    policy.select_action(env_obs(cfg, 0), None)
+    runner.reset()
+    runner.select_action(env_obs(cfg, 0), None)
     assert policy.inference_count == 7  # 3 + 3 direct predictions above + 1
 
 

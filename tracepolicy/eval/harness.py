@@ -30,11 +30,12 @@ from tracepolicy.batch_keys import DROP_INSTRUCTION
 from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES, get_task, n_tasks
 from tracepolicy.errors import ConfigError, OutputExistsError
 from tracepolicy.io import atomic_write_json
+from tracepolicy.observations import ObsHistory, build_obs_batch
 from tracepolicy.planners import PlanContext, PlanRequest, Trace
 from tracepolicy.training.checkpoint import read_checkpoint_config
 
 from .envbatch import EnvError, make_envs, state_digest
-from .policies import ObsHistory, build_obs_batch, policy_meta, predict_chunk
+from .policies import policy_meta, predict_chunk
 from .records import EpisodeLog, EpisodeRecord, exclusive_lock, read_json
 from .report import write_reports
 from .video import EpisodeVideo
@@ -345,7 +346,9 @@ class TaskRunner:
         idx = list(range(b))
         seeds = [episode_seed(s.seed, s.suite, self.task_id, k) for k in init_ids]
         _seed_policy(seeds[0])
-        self.policy.reset()
+        reset = getattr(self.policy, "reset", None)
+        if callable(reset):  # a policy with state between chunks (a network has none)
+            reset()
         t0 = time.perf_counter()
         histories = [ObsHistory(meta.n_obs_steps, meta.cameras) for _ in idx]
         first_obs, env_ids, digests = [], [], []

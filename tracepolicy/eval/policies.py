@@ -1,20 +1,20 @@
 """What the harness needs from a policy, and a scripted policy that replays fixed actions.
 
-A policy is anything with `reset()` and `predict_action_chunk(obs_batch) -> (B, n, 7)`, plus the
-metadata the harness needs to feed it (`policy_meta`). The harness builds the observation batch in
+A policy is anything with `predict_action_chunk(obs_batch) -> (B, n, 7)` (and `reset()` if it keeps
+state between chunks), plus the metadata the harness needs to feed it (`policy_meta`). The harness builds the observation batch in
 the dataset's batch layout (ARCHITECTURE.md): `images.{camera} (B, n_obs, H, W, 3) uint8`,
 `state (B, n_obs, 8)`, `trace (B, 8, 2)`, `trace_valid (B,)`, `instruction` (list of str).
 """
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from tracepolicy.batch_keys import INSTRUCTION, STATE, TRACE, TRACE_VALID, image_key
+from tracepolicy.batch_keys import INSTRUCTION
+from tracepolicy.observations import ObsHistory, build_obs_batch  # noqa: F401  (the harness's inputs)
 
 
 @dataclass(frozen=True)
@@ -73,51 +73,6 @@ def predict_chunk(policy, batch: dict) -> np.ndarray:
             f"expected (B={len(batch['instruction'])}, n_action_steps, 7)"
         )
     return out.astype(np.float32)
-
-
-class ObsHistory:
-    """The last n_obs observations of one env; the first one is repeated until enough exist."""
-
-    def __init__(self, n_obs_steps: int, cameras: Sequence[str]):
-        self.n = n_obs_steps
-        self.cameras = tuple(cameras)
-        self.frames: deque = deque(maxlen=n_obs_steps)
-
-    def reset(self, obs: dict) -> None:
-        self.frames.clear()
-        self.push(obs)
-
-    def push(self, obs: dict) -> None:
-        missing = [c for c in self.cameras if c not in obs.get("images", {})]
-        if missing:
-            raise KeyError(
-                f"observation lacks cameras {missing}; it has {sorted(obs.get('images', {}))}"
-            )
-        self.frames.append(
-            {"images": {c: obs["images"][c] for c in self.cameras}, "state": obs["state"]}
-        )
-
-    def stacked(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        frames = list(self.frames)
-        frames = [frames[0]] * (self.n - len(frames)) + frames
-        images = {c: np.stack([f["images"][c] for f in frames]) for c in self.cameras}
-        state = np.stack([np.asarray(f["state"], np.float32) for f in frames])
-        return images, state
-
-
-def build_obs_batch(
-    histories: Sequence[ObsHistory],
-    instructions: Sequence[str],
-    traces: np.ndarray,
-    trace_valid: np.ndarray,
-) -> dict:
-    per_env = [h.stacked() for h in histories]
-    batch = {image_key(c): np.stack([p[0][c] for p in per_env]) for c in histories[0].cameras}
-    batch[STATE] = np.stack([p[1] for p in per_env])
-    batch[TRACE] = np.asarray(traces, np.float32)
-    batch[TRACE_VALID] = np.asarray(trace_valid, bool)
-    batch[INSTRUCTION] = list(instructions)
-    return batch
 
 
 class ScriptedPolicy:

@@ -8,11 +8,9 @@ Batch keys (ARCHITECTURE.md): `images.{camera}` uint8 (B, n_obs, H, W, 3), `stat
 from __future__ import annotations
 
 import warnings
-from collections import deque
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler
@@ -138,7 +136,6 @@ class TracePolicy(nn.Module):
         # weight updates are seen) cuts it. Set False to sample eagerly.
         self.trace_for_inference = True
         self._traced: dict[tuple, Any] = {}
-        self.reset()
 
     # ----- observation encoding -----
     @property
@@ -409,39 +406,6 @@ class TracePolicy(nn.Module):
         state["_traced"] = {}  # deepcopy / pickle: traces belong to the original's parameters
         return state
 
-    def reset(self) -> None:
-        """Forget the observation history and the queued actions (call at every episode start)."""
-        self._history: deque[dict[str, Any]] = deque(maxlen=self.cfg.n_obs_steps)
-        self._actions: deque[np.ndarray] = deque()
-
-    def select_action(
-        self, obs: Mapping[str, Any], trace: Any = None, generator: torch.Generator | None = None
-    ) -> np.ndarray:
-        """One env step: obs = env observation ({"images": {cam: (H,W,3)}, "state", "instruction"}),
-        trace = a planner `Trace`, an (8, 2) normalised array, or None (no trace). -> (action_dim,)"""
-        step = {
-            "images": {cam: np.asarray(obs["images"][cam]) for cam in self.cfg.cameras},
-            "state": np.asarray(obs["state"], dtype=np.float32),
-        }
-        while len(self._history) < self.cfg.n_obs_steps - 1:
-            self._history.append(step)  # the first observation fills the history
-        self._history.append(step)
-        if not self._actions:
-            points, valid = _trace_arrays(trace, self.cfg.trace_points)
-            batch: dict[str, Any] = {
-                image_key(cam): torch.from_numpy(
-                    np.stack([h["images"][cam] for h in self._history])[None]
-                )
-                for cam in self.cfg.cameras
-            }
-            batch[STATE] = torch.from_numpy(np.stack([h["state"] for h in self._history])[None])
-            batch[TRACE] = torch.from_numpy(points[None])
-            batch[TRACE_VALID] = torch.tensor([valid])
-            batch[INSTRUCTION] = [obs.get("instruction", "")]
-            chunk = self.predict_action_chunk(batch, generator=generator)[0]
-            self._actions.extend(chunk.cpu().numpy())
-        return self._actions.popleft()
-
 
 class _Denoiser(nn.Module):
     """The UNet's sampling call with positional arguments (what torch.jit.trace takes)."""
@@ -468,18 +432,3 @@ def _tensor(batch: Mapping[str, Any], key: str, device: torch.device) -> Tensor:
     if key not in batch:
         raise KeyError(f"batch[{key!r}]: missing (batch keys: {sorted(batch)})")
     return torch.as_tensor(batch[key], device=device)
-
-
-def _trace_arrays(trace: Any, n_points: int) -> tuple[np.ndarray, bool]:
-    """A planner Trace / array / None -> ((n_points, 2) float32, valid)."""
-    if trace is None:
-        return np.zeros((n_points, 2), np.float32), False
-    valid = bool(getattr(trace, "valid", True))
-    points = np.asarray(getattr(trace, "points", trace), dtype=np.float32)
-    if points.shape != (n_points, 2):
-        raise ValueError(
-            f"trace: expected normalised ({n_points}, 2) points, got shape {points.shape}"
-        )
-    if not np.isfinite(points).all():
-        valid = False
-    return np.nan_to_num(points), valid
