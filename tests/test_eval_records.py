@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from tracepolicy.eval.records import EpisodeLog, EpisodeRecord, read_json
-from tracepolicy.io import atomic_write_json
+from tracepolicy.eval.records import EpisodeLog, EpisodeRecord
+from tracepolicy.io import atomic_write_json, read_json
 
 
 def _rec(k, success=True):

@@ -71,3 +71,17 @@ def atomic_write_json(
     """`json.dumps(obj, **dumps)` (default: indent=2) plus a final newline, written atomically."""
     dumps.setdefault("indent", 2)
     return atomic_write(path, json.dumps(obj, **dumps) + "\n", durable=durable)
+
+
+def read_json(path: str | os.PathLike, missing: str = "", damaged: str = "") -> Any:
+    """A JSON file's content; a missing or unreadable file is a one-line user error naming it
+    (`missing` / `damaged` add what that means for the caller)."""
+    from tracepolicy.errors import BadFileError, MissingFileError
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise MissingFileError(f"{path}: no such file{missing}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BadFileError(f"{path}: not valid JSON ({exc}){damaged}") from None

@@ -29,3 +29,12 @@ def parse_key_values[T](command: str, schema: type[T], argv: list[str]) -> T:
         raise SystemExit(f"{command}: bad argument: {e}") from None
     except ValueError as e:  # a dataclass __post_init__ check
         raise SystemExit(f"{command}: {e}") from None
+
+
+def parse_command[T](command: str, schema: type[T], argv: list[str] | None) -> T | None:
+    """A command's config from key=value arguments, or None after printing its help (-h / --help)."""
+    argv = list(argv or [])
+    if wants_help(argv):
+        print(help_text(command, schema.__doc__, schema))
+        return None
+    return parse_key_values(command, schema, argv)

@@ -114,14 +114,12 @@ def contact_sheet(demo_paths, out, cfg: ContactSheetConfig | None = None, env=No
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tracepolicy.data.cli_args import help_text, parse_key_values, wants_help
+    from tracepolicy.data.cli_args import parse_command
     from tracepolicy.data.labels import LabelConfig, demo_files
 
-    argv = list(argv or [])
-    if wants_help(argv):
-        print(help_text("contact-sheet", ContactSheetConfig.__doc__, ContactSheetConfig))
+    cfg = parse_command("contact-sheet", ContactSheetConfig, argv)
+    if cfg is None:
         return 0
-    cfg = parse_key_values("contact-sheet", ContactSheetConfig, argv)
     files = demo_files(LabelConfig(path=cfg.path, suite=cfg.suite))
     if cfg.suite and cfg.path is None and cfg.max_demos == ContactSheetConfig.max_demos:
         cfg.max_demos = 1  # a suite sheet: the first demo of every task

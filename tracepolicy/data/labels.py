@@ -837,13 +837,11 @@ def summarize_checks(checks: list[LabelCheck]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tracepolicy.data.cli_args import help_text, parse_key_values, wants_help
+    from tracepolicy.data.cli_args import parse_command
 
-    argv = list(argv or [])
-    if wants_help(argv):
-        print(help_text("label", LabelConfig.__doc__, LabelConfig))
+    cfg = parse_command("label", LabelConfig, argv)
+    if cfg is None:
         return 0
-    cfg = parse_key_values("label", LabelConfig, argv)
     all_checks = []
     for path in demo_files(cfg):
         sidecar, checks = label_file(

@@ -213,7 +213,9 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         return 0
     if args.command == "report":
-        from .records import EpisodeLog, read_json
+        from tracepolicy.io import read_json
+
+        from .records import EpisodeLog
         from .report import write_reports
 
         folder = Path(args.run)

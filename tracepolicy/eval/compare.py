@@ -10,9 +10,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from tracepolicy.io import atomic_write, atomic_write_json
+from tracepolicy.io import atomic_write, atomic_write_json, read_json
 
-from .records import read_json
 from .stats import planner_failure_warning, rate_summary, summarize_episodes
 
 # Column order and names of the Embodied-R1 appendix table.

@@ -29,14 +29,14 @@ from tqdm.auto import tqdm
 from tracepolicy.batch_keys import DROP_INSTRUCTION
 from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES, get_task, n_tasks
 from tracepolicy.errors import ConfigError, OutputExistsError
-from tracepolicy.io import atomic_write_json
+from tracepolicy.io import atomic_write_json, read_json
 from tracepolicy.observations import ObsHistory, build_obs_batch
 from tracepolicy.planners import PlanContext, PlanRequest, Trace
 from tracepolicy.training.checkpoint import read_checkpoint_config
 
 from .envbatch import EnvError, make_envs, state_digest
 from .policies import policy_meta, predict_chunk
-from .records import EpisodeLog, EpisodeRecord, exclusive_lock, read_json
+from .records import EpisodeLog, EpisodeRecord, exclusive_lock
 from .report import write_reports
 from .video import EpisodeVideo
 

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tracepolicy.errors import BadFileError, MissingFileError, OutputExistsError
+from tracepolicy.errors import BadFileError, OutputExistsError
 from tracepolicy.io import atomic_write
 
 
@@ -72,16 +72,6 @@ def exclusive_lock(folder: str | os.PathLike) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
-
-
-def read_json(path: str | os.PathLike) -> Any:
-    path = Path(path)
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise MissingFileError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BadFileError(f"{path}: not valid JSON ({exc})") from None
 
 
 class EpisodeLog:

@@ -32,7 +32,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from tracepolicy.errors import BadFileError, MissingFileError
-from tracepolicy.io import fsync_dir
+from tracepolicy.io import fsync_dir, read_json
 from tracepolicy.policy import PolicyConfig, TracePolicy
 
 FORMAT = "tracepolicy-checkpoint"
@@ -281,12 +281,7 @@ def load_training_state(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor
 
 
 def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise MissingFileError(f"{path}: no such file (an incomplete checkpoint)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BadFileError(f"{path}: not valid JSON ({exc}); the checkpoint is damaged") from None
+    return read_json(path, " (an incomplete checkpoint)", "; the checkpoint is damaged")
 
 
 def _load_weights(path: Path) -> dict[str, torch.Tensor]:

@@ -574,13 +574,11 @@ class LabelLeRobotConfig:
 
 
 def label_main(argv: list[str] | None = None) -> int:
-    from tracepolicy.data.cli_args import help_text, parse_key_values, wants_help
+    from tracepolicy.data.cli_args import parse_command
 
-    argv = list(argv or [])
-    if wants_help(argv):
-        print(help_text("label-lerobot", LabelLeRobotConfig.__doc__, LabelLeRobotConfig))
+    cfg = parse_command("label-lerobot", LabelLeRobotConfig, argv)
+    if cfg is None:
         return 0
-    cfg = parse_key_values("label-lerobot", LabelLeRobotConfig, argv)
     out = label_lerobot(
         cfg.root, cfg.repo_id, cfg.out, cfg.suite, cfg.requery_every, cfg.resolution, cfg.force
     )
