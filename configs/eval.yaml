@@ -24,7 +24,8 @@ hydra:
 
       groups: suite=<configs/suite/*.yaml>   planner=<configs/planner/*.yaml> (oracle, learned, embodied_r1)
       keys: checkpoint (required), out_dir, label, tasks (a list), episodes_per_task, first_init_state,
-        num_envs, max_episode_steps, seed, requery_every, on_planner_failure, instruction, planner_cache,
+        num_envs, max_episode_steps, seed, requery_every, on_planner_failure, instruction, trace_guidance,
+        planner_cache,
         videos_per_task, render_profile, resolution, device, mode (eval|sweep)
 
       Every key with its value: python eval.py --cfg job checkpoint=RUN

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 from tracepolicy.envs.libero import get_task
+from tracepolicy.planners import Planner, Trace
 
 from tracepolicy.errors import ConfigError, OutputExistsError
 from tracepolicy.eval.compare import markdown, write_comparison
@@ -66,6 +67,45 @@ def test_init_states_and_tasks_that_do_not_exist_are_refused_before_running(tmp_
 def test_a_task_the_policy_never_trained_on_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="not trained on task 3"):
         evaluate(_tiny_policy(0), None, _settings(tasks=[3]), tmp_path)
+
+
+def _trace_policy(**overrides):
+    torch.manual_seed(0)
+    cfg = PolicyConfig.preset(
+        "smoke",
+        cameras=["agentview"],
+        trace_mode="tokens",
+        instructions=[get_task(SUITE, TASK).language],
+        num_inference_steps=2,
+        **overrides,
+    )
+    return TracePolicy(cfg, STATS).eval()
+
+
+class _FixedPlanner(Planner):
+    name = "fixed"
+
+    def plan(self, image, instruction, context=None):
+        return Trace(np.linspace([0.3, 0.6], [0.6, 0.4], 8).astype(np.float32))
+
+
+def test_trace_guidance_needs_a_policy_trained_with_trace_dropout(tmp_path):
+    with pytest.raises(ConfigError, match="trace_guidance=2.0: guidance needs .*trace_dropout > 0"):
+        evaluate(_trace_policy(), _FixedPlanner(), _settings(trace_guidance=2.0), tmp_path)
+    assert not any(tmp_path.iterdir())  # refused before anything was written
+    with pytest.raises(ConfigError, match="trace_guidance"):
+        _settings(trace_guidance=-1.0)
+
+
+@pytest.mark.sim
+def test_trace_guidance_is_applied_and_recorded(tmp_path):
+    policy = _trace_policy(trace_dropout=0.2)
+    summary = evaluate(policy, _FixedPlanner(), _settings(trace_guidance=2.0), tmp_path)
+    assert policy.cfg.trace_guidance == 2.0
+    assert summary["run"]["settings"]["trace_guidance"] == 2.0
+    # Another weight is another evaluation: the folder refuses to mix them.
+    with pytest.raises(ConfigError, match=r"differs in .*settings\.trace_guidance"):
+        evaluate(policy, _FixedPlanner(), _settings(trace_guidance=3.0), tmp_path)
 
 
 def test_a_second_evaluation_into_the_same_folder_is_refused(tmp_path):

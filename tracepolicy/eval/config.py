@@ -50,6 +50,8 @@ class EvalConfig:
     requery_every: Any = AUTO  # auto = the checkpoint's schedule; None = query once; K
     on_planner_failure: str = _PROTOCOL["on_planner_failure"]  # keep_last | none
     instruction: bool = _PROTOCOL["instruction"]  # false: the trace alone
+    # null: the checkpoint's sampling; w: classifier-free guidance on the trace (trace_dropout runs)
+    trace_guidance: float | None = _PROTOCOL["trace_guidance"]
     planner_cache: Any = True  # true = the default cache dir, false = off, or a directory
     videos_per_task: int = _PROTOCOL["videos_per_task"]
     video_camera: str = _PROTOCOL["video_camera"]

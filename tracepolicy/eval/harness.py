@@ -61,6 +61,9 @@ class EvalSettings:
     # False: the policy gets its learned "no instruction" vector instead of the instruction, so the
     # trace alone says what to do (needs a policy trained with policy.language_dropout > 0).
     instruction: bool = True
+    # None: sample as the checkpoint says; w: classifier-free guidance w on the trace (a sampling
+    # setting; needs a policy trained with policy.trace_dropout > 0, which learned the no-trace model).
+    trace_guidance: float | None = None
 
     def __post_init__(self) -> None:
         def fail(key: str, expected: str) -> None:
@@ -80,6 +83,8 @@ class EvalSettings:
             fail("on_planner_failure", "'keep_last' or 'none'")
         if self.videos_per_task < 0:
             fail("videos_per_task", "an integer >= 0")
+        if self.trace_guidance is not None and self.trace_guidance < 0:
+            fail("trace_guidance", "null (the checkpoint's) or a weight >= 0 (1: no guidance)")
         if self.tasks is not None:
             if isinstance(self.tasks, str | int) or not all(
                 isinstance(t, int) and not isinstance(t, bool) for t in self.tasks
@@ -199,6 +204,11 @@ def check_request(policy, settings: EvalSettings, tasks: list[int]) -> None:
     if bad:
         raise ConfigError(f"tasks={tasks}: {bad} not in [0, {count}) for suite {settings.suite!r}")
     cfg = getattr(policy, "cfg", None)
+    if settings.trace_guidance is not None and getattr(cfg, "trace_dropout", 0) <= 0:
+        raise ConfigError(
+            f"trace_guidance={settings.trace_guidance}: guidance needs a trace policy trained with "
+            "policy.trace_dropout > 0 (it learned the no-trace model); this one was not"
+        )
     vocabulary = list(getattr(cfg, "instructions", None) or [])
     uses_language = getattr(cfg, "language", "none") != "none" and settings.instruction
     for t in tasks:
@@ -246,6 +256,8 @@ def _evaluate(policy, planner, settings, out_dir, tasks, checkpoint, label, prog
             "instruction=false evaluates a trace policy on its trace alone: it needs a policy "
             "trained with policy.language_dropout > 0 (this one has no learned no-instruction vector)"
         )
+    if settings.trace_guidance is not None:  # checked in check_request
+        policy.cfg.trace_guidance = float(settings.trace_guidance)
     run = RunInfo(
         policy=asdict(meta),
         planner=planner_identity(planner),
