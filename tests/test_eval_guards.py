@@ -42,14 +42,17 @@ def _scripted():
     return ScriptedPolicy(np.zeros((8, 7), np.float32), cameras=("agentview",), resolution=32)
 
 
-def _tiny_policy(seed):
+def _tiny_policy(seed, **overrides):
     torch.manual_seed(seed)
     cfg = PolicyConfig.preset(
         "smoke",
-        cameras=["agentview"],
-        trace_mode="none",
-        instructions=[get_task(SUITE, TASK).language],
-        num_inference_steps=2,
+        **{
+            "cameras": ["agentview"],
+            "trace_mode": "none",
+            "instructions": [get_task(SUITE, TASK).language],
+            "num_inference_steps": 2,
+        }
+        | overrides,
     )
     return TracePolicy(cfg, STATS).eval()
 
@@ -70,16 +73,7 @@ def test_a_task_the_policy_never_trained_on_is_refused(tmp_path):
 
 
 def _trace_policy(**overrides):
-    torch.manual_seed(0)
-    cfg = PolicyConfig.preset(
-        "smoke",
-        cameras=["agentview"],
-        trace_mode="tokens",
-        instructions=[get_task(SUITE, TASK).language],
-        num_inference_steps=2,
-        **overrides,
-    )
-    return TracePolicy(cfg, STATS).eval()
+    return _tiny_policy(0, trace_mode="tokens", **overrides)
 
 
 class _FixedPlanner(Planner):
