@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracepolicy.batch_keys import INSTRUCTION
-from tracepolicy.observations import ObsHistory, build_obs_batch  # noqa: F401  (the harness's inputs)
 
 
 @dataclass(frozen=True)
