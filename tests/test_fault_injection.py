@@ -1,7 +1,8 @@
 """Kill -9 at random points, several times: training resumes bitwise, evaluation counts every episode once.
 
-The kill times come from a seeded generator spread over start-up, the steps and the saves, so each
-run of the test hits the same mix of phases.
+Each kill waits for a seeded progress mark (a number of logged steps or finished episodes), then a
+seeded jitter, so it lands mid-step, mid-save or mid-episode on a machine of any speed; the first
+kill of each schedule lands in start-up.
 """
 
 import json
@@ -9,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -23,19 +25,31 @@ def _env():
     return {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "WANDB_MODE": "disabled"}
 
 
-def _run_with_kills(cmd, done, delays, cwd=ROOT):
-    """Start `cmd` again and again, killing it (SIGKILL) after each delay, then once to the end."""
+def _count_lines(path: Path) -> int:
+    try:
+        return path.read_text().count("\n")
+    except FileNotFoundError:
+        return 0
+
+
+def _run_with_kills(cmd, done, progress, marks, jitter, rng, cwd=ROOT):
+    """Start `cmd` again and again; kill it (SIGKILL) once `progress()` reaches each mark plus a jitter.
+
+    A mark of 0 kills during start-up. Marks must rise, so every restart has new work to lose.
+    Returns how many kills hit a running process; the last start runs to the end.
+    """
     kills = 0
-    for delay in delays:
+    for mark in marks:
         proc = subprocess.Popen(
-            cmd, cwd=cwd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+            cmd, cwd=cwd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )
-        try:
-            proc.wait(timeout=delay)
-        except subprocess.TimeoutExpired:
+        while proc.poll() is None and progress() < mark:
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, jitter))
+        if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
-            proc.wait()
             kills += 1
+        proc.wait()
         if done():
             break
     final = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True)
@@ -65,13 +79,17 @@ def test_training_killed_at_random_points_resumes_bitwise(tmp_path):
         capture_output=True,
     )
     killed = tmp_path / "killed"
-    delays = np.random.default_rng(0).uniform(4.0, 16.0, size=6)
+    rng = np.random.default_rng(0)
+    marks = [0, *sorted(rng.choice(np.arange(1, 40), size=5, replace=False))]
     kills = _run_with_kills(
         [sys.executable, "train.py", *args, f"output_dir={killed}", "resume=true"],
         done=lambda: (killed / "checkpoints" / "000040").is_dir(),
-        delays=delays,
+        progress=lambda: _count_lines(killed / "metrics.jsonl"),
+        marks=marks,
+        jitter=0.3,  # a smoke step takes ~0.1-0.3 s: kills land in steps and saves alike
+        rng=rng,
     )
-    assert kills >= 3  # the schedule really interrupted it
+    assert kills >= 4  # the schedule really interrupted it
     for rel in ("model.safetensors", "training_state/model.safetensors"):
         a = load_file(straight / "checkpoints" / "000040" / rel)
         b = load_file(killed / "checkpoints" / "000040" / rel)
@@ -112,16 +130,19 @@ def test_evaluation_killed_at_random_points_counts_each_episode_once(tmp_path):
         check=True,
         capture_output=True,
     )
-    delays = np.random.default_rng(1).uniform(6.0, 14.0, size=5)
+    rng = np.random.default_rng(1)
     kills = _run_with_kills(
         [sys.executable, str(script), str(killed)],
         done=lambda: (
             (killed / "summary.json").is_file()
             and json.loads((killed / "summary.json").read_text())["num_episodes"] == 6
         ),
-        delays=delays,
+        progress=lambda: _count_lines(killed / "episodes.jsonl"),
+        marks=[0, 1, 3, 4],
+        jitter=0.5,  # an episode of 16 steps takes about as long: kills land mid-episode
+        rng=rng,
     )
-    assert kills >= 2
+    assert kills >= 3
     episodes = [json.loads(x) for x in (killed / "episodes.jsonl").read_text().splitlines()]
     assert sorted(e["init_state_id"] for e in episodes) == list(range(6))  # each once, none lost
     ref = {
