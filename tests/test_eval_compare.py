@@ -86,6 +86,28 @@ def test_compare_table_from_two_result_files(two_runs, tmp_path):
     assert png.ndim == 3 and png.shape[0] > 100 and png.std() > 0
 
 
+def test_compare_measures_the_effect_against_the_first_arm(two_runs):
+    result = compare_runs(list(two_runs))
+    e = result["effects"]["DP+trace"]["libero_goal"]
+    assert e["difference"] == pytest.approx(18 / 20 - 11 / 20)
+    lo, hi = e["ci95"]
+    assert 0 < lo < e["difference"] < hi < 1
+    # The identical episodes are paired: 8 solved by DP+trace only, 1 by DP only.
+    assert e["paired"] == {"only_this_arm": 8, "only_baseline": 1}
+    assert e["mcnemar_p"] == pytest.approx(20 / 512)
+    assert e["fisher_p"] == pytest.approx(0.03095, abs=1e-4)
+    md = markdown(result)
+    assert "## Effect against DP" in md
+    assert "| DP+trace | libero_goal | +35.0 [" in md and "| 8 / 1 | 0.039 |" in md
+
+
+def test_compare_does_not_pair_runs_on_different_episodes(tmp_path):
+    dp = _write_run(tmp_path / "dp", "DP", {0: [1, 0, 0, 0]})
+    tr = _write_run(tmp_path / "tr", "DP+trace", {0: [1, 1, 1, 0]}, seed_offset=7)
+    e = compare_runs([dp, tr])["effects"]["DP+trace"]["libero_goal"]
+    assert "paired" not in e and "mcnemar_p" not in e and e["fisher_p"] is not None
+
+
 def test_compare_shows_goal_progress_where_the_logs_record_it(tmp_path):
     # 10 episodes; DP: 2 successes (2/2 each), 3 failures with one condition met -> (4 + 3) / 20
     dp = _write_run(tmp_path / "dp", "DP", {0: [1, 1] + [0] * 8}, half_done={2, 3, 4})

@@ -2,7 +2,13 @@
 
 import pytest
 
-from tracepolicy.eval.stats import rate_summary, summarize_episodes, wilson_interval
+from tracepolicy.eval.stats import (
+    difference_interval,
+    effect_summary,
+    rate_summary,
+    summarize_episodes,
+    wilson_interval,
+)
 
 
 @pytest.mark.parametrize(
@@ -66,3 +72,21 @@ def test_goal_progress_is_the_mean_share_of_goal_conditions_met():
     assert summarize_episodes(eps)["goal_progress"] == pytest.approx(0.5)
     # a log written before goal progress was recorded: no figure rather than a wrong one
     assert summarize_episodes([*eps, {"success": False, "length": 300}])["goal_progress"] is None
+
+
+def test_difference_interval_matches_newcombes_worked_example():
+    # Newcombe (1998), Statistics in Medicine 17:873, example (a): 56/70 against 48/80, method 10.
+    lo, hi = difference_interval(48, 80, 56, 70)
+    assert lo == pytest.approx(0.0524, abs=5e-4) and hi == pytest.approx(0.3339, abs=5e-4)
+    # At the edges it stays inside [-1, 1] and does not collapse to a point.
+    lo, hi = difference_interval(0, 10, 10, 10)
+    assert 0.5 < lo < 1.0 and hi == 1.0
+
+
+def test_effect_summary_tests_the_difference_two_ways():
+    e = effect_summary(2, 10, 9, 10, paired=(7, 0))
+    assert e["difference"] == pytest.approx(0.7)
+    assert e["fisher_p"] == pytest.approx(0.005477, abs=1e-5)  # two-sided, 2/10 against 9/10
+    assert e["mcnemar_p"] == pytest.approx(2 * 0.5**7)  # 7 discordant pairs, all one way
+    no_gain = effect_summary(5, 10, 5, 10, paired=(0, 0))
+    assert no_gain["difference"] == 0 and no_gain["mcnemar_p"] == 1.0 and no_gain["fisher_p"] == 1.0

@@ -12,7 +12,7 @@ from typing import Any
 
 from tracepolicy.io import atomic_write, atomic_write_json, read_json
 
-from .stats import planner_failure_warning, rate_summary, summarize_episodes
+from .stats import effect_summary, planner_failure_warning, rate_summary, summarize_episodes
 
 # Column order and names of the Embodied-R1 appendix table.
 SUITE_COLUMNS = [
@@ -253,6 +253,7 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
             )
         }
     warnings = [w for lb in labels if (w := planner_failure_warning(lb, planner[lb]))]
+    effects = _effects(runs, labels, suites, paired=check["identical"])
     averages = {}
     for label in labels:
         rates = [suites[s][label]["success_rate"] for s in suites if suites[s][label]]
@@ -264,11 +265,64 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
         "tasks": tasks,
         "suites": suites,
         "average_over_suites": averages,
+        "effects": effects,
         "planner": planner,
         "arm_info": {label: arm_info(r) for label, r in zip(labels, runs, strict=True)},
         "warnings": warnings,
         "paper": PAPER_ROWS,
     }
+
+
+def _effects(
+    runs: list[dict[str, Any]], labels: list[str], suites: dict[str, Any], paired: bool
+) -> dict[str, Any]:
+    """Each arm against the first (the baseline): per suite and over all episodes.
+
+    Paired counts (McNemar) only when the arms ran the identical episodes, matched by
+    (suite, task, init state)."""
+
+    def outcomes(run, suite=None):
+        return {
+            (e["suite"], e["task_id"], e["init_state_id"]): bool(e["success"])
+            for e in run["episodes"]
+            if "success" in e and (suite is None or e["suite"] == suite)
+        }
+
+    def one(base_run, run, suite=None):
+        a, b = outcomes(base_run, suite), outcomes(run, suite)
+        pair = None
+        if paired and a and a.keys() == b.keys():
+            pair = (sum(b[k] and not a[k] for k in a), sum(a[k] and not b[k] for k in a))
+        return effect_summary(sum(a.values()), len(a), sum(b.values()), len(b), pair)
+
+    base = runs[0]
+    if not base["episodes"] or "success" not in base["episodes"][0]:
+        # Summaries alone (no episodes.jsonl): independent-sample figures from the suite counts.
+        return {
+            label: {
+                s: effect_summary(
+                    suites[s][labels[0]]["successes"],
+                    suites[s][labels[0]]["episodes"],
+                    suites[s][label]["successes"],
+                    suites[s][label]["episodes"],
+                )
+                for s in suites
+                if suites[s][labels[0]] and suites[s][label]
+            }
+            for label in labels[1:]
+        }
+    out = {}
+    for label, run in zip(labels[1:], runs[1:], strict=True):
+        out[label] = {s: one(base, run, s) for s in suites}
+        if len(suites) > 1:
+            out[label]["all"] = one(base, run)
+    return out
+
+
+def _p(value: float | None) -> str:
+    if value is None:
+        return "-"
+    return "< 0.001" if value < 0.001 else f"{value:.3f}"
 
 
 def _cell(rate: dict[str, Any] | None) -> str:
@@ -357,6 +411,31 @@ def markdown(result: dict[str, Any]) -> str:
             + " | ".join(_cell(arms[lb]) for lb in labels)
             + f" | {_delta(arms, labels)} |"
         )
+    if result.get("effects"):
+        base = labels[0]
+        lines += [
+            "",
+            f"## Effect against {base} (success-rate difference, points)",
+            "",
+            "95% interval: Newcombe's score interval for a difference of proportions. Fisher: exact test, "
+            "arms as independent samples. McNemar: exact test on the episodes only one arm solved "
+            "(identical episodes only).",
+            "",
+            "| arm | suite | difference [95% CI] | Fisher p | only this arm / only "
+            f"{base} | McNemar p |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
+        for label, per_suite in result["effects"].items():
+            for suite, e in per_suite.items():
+                lo, hi = e["ci95"]
+                diff = "-" if e["difference"] is None else f"{100 * e['difference']:+.1f}"
+                pair = e.get("paired")
+                lines.append(
+                    f"| {label} | {suite} | {diff} [{100 * lo:+.0f}, {100 * hi:+.0f}] | "
+                    f"{_p(e['fisher_p'])} | "
+                    f"{'-' if pair is None else f'{pair["only_this_arm"]} / {pair["only_baseline"]}'} | "
+                    f"{_p(e.get('mcnemar_p'))} |"
+                )
     if result.get("planner"):
         lines += [
             "",

@@ -100,3 +100,47 @@ def summarize_episodes(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
         }
     )
     return out
+
+
+def difference_interval(s1: int, n1: int, s2: int, n2: int) -> tuple[float, float]:
+    """95% interval of p2 - p1 for two independent proportions (Newcombe's hybrid score method).
+
+    Built from the two Wilson intervals, so it keeps their good behaviour at 0/n and n/n where the
+    normal (Wald) interval of a difference collapses.
+    """
+    if n1 == 0 or n2 == 0:
+        return -1.0, 1.0
+    p1, p2 = s1 / n1, s2 / n2
+    l1, u1 = wilson_interval(s1, n1)
+    l2, u2 = wilson_interval(s2, n2)
+    d = p2 - p1
+    lo = d - math.sqrt((p2 - l2) ** 2 + (u1 - p1) ** 2)
+    hi = d + math.sqrt((u2 - p2) ** 2 + (p1 - l1) ** 2)
+    return max(-1.0, lo), min(1.0, hi)
+
+
+def effect_summary(
+    s1: int, n1: int, s2: int, n2: int, paired: tuple[int, int] | None = None
+) -> dict[str, Any]:
+    """Arm 2 against arm 1: the difference in success rate, its 95% interval and two p-values.
+
+    Fisher's exact test treats the arms as independent samples. When both arms ran the identical
+    episodes, `paired` = (episodes only arm 2 solved, episodes only arm 1 solved) gives the exact
+    McNemar test, which uses the pairing and is the sharper test of the two.
+    """
+    from scipy.stats import binomtest, fisher_exact
+
+    lo, hi = difference_interval(s1, n1, s2, n2)
+    fisher_p = float(fisher_exact([[s2, n2 - s2], [s1, n1 - s1]]).pvalue) if n1 and n2 else None
+    out: dict[str, Any] = {
+        "difference": (s2 / n2 - s1 / n1) if n1 and n2 else None,
+        "ci95": [lo, hi],
+        "fisher_p": fisher_p,
+    }
+    if paired is not None:
+        gained, lost = paired
+        out["paired"] = {"only_this_arm": int(gained), "only_baseline": int(lost)}
+        out["mcnemar_p"] = (
+            float(binomtest(gained, gained + lost, 0.5).pvalue) if gained + lost else 1.0
+        )
+    return out
