@@ -204,6 +204,9 @@ _WORKER_PLANNER: OraclePlanner | None = None  # one per worker process, with its
 
 def _start_worker(max_steps: int, seed: int, render_profile: str) -> None:
     global _WORKER_PLANNER
+    from tracepolicy.workers import exit_with_parent
+
+    exit_with_parent()  # the pool is made in the evaluation's main thread, which outlives it
     _WORKER_PLANNER = OraclePlanner(max_steps=max_steps, seed=seed, render_profile=render_profile)
 
 

@@ -295,6 +295,9 @@ def coverage(cfg: GenerateConfig) -> dict[int, dict]:
 def _worker_init() -> None:
     import torch
 
+    from tracepolicy.workers import exit_with_parent
+
+    exit_with_parent()  # a killed `generate` leaves no workers behind
     torch.set_num_threads(1)
 
 
