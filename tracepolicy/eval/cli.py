@@ -165,6 +165,15 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="exit 0 even if the arms ran different episodes",
     )
+    cv = sub.add_parser(
+        "curve",
+        help="success against a graded layout perturbation (LIBERO-PRO temp_x/y suites), per arm",
+    )
+    cv.add_argument(
+        "runs", nargs="+", help="run folders, one per arm and suite (the base suite is size 0)"
+    )
+    cv.add_argument("--labels", nargs="+", help="the arm of each run (default: each run's label)")
+    cv.add_argument("--out", required=True, help="folder for curve.json/.md/.png")
     r = sub.add_parser(
         "report", help="rebuild summary.json/results.md of a run from its episodes.jsonl"
     )
@@ -211,6 +220,12 @@ def main(argv: list[str] | None = None) -> int:
         if not result["identical_episodes"]["identical"] and not args.allow_mismatch:
             print("error: the runs did not evaluate identical episodes", file=sys.stderr)
             return 1
+        return 0
+    if args.command == "curve":
+        from .curve import curve_markdown, write_curve
+
+        print(curve_markdown(write_curve(args.runs, args.out, args.labels)))
+        print(f"written: {args.out}/curve.md, curve.json, curve.png")
         return 0
     if args.command == "report":
         from tracepolicy.io import read_json
