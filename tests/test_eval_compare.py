@@ -204,3 +204,12 @@ def test_compare_records_what_each_arm_was(tmp_path):
     assert a["training"]["samples_per_task"] == 20 * 8 / 2 and a["step"] == 20
     assert result["arm_info"]["DP"]["checkpoint_found"] is False
     assert "| DP+oracle | tokens | image | learned | no | oracle | 20 | 80 |" in markdown(result)
+    # A policy without a language input was never given the instruction, whatever the setting said.
+    blind = PolicyConfig.preset("smoke", trace_mode="none", language="none")
+    save_checkpoint(tmp_path / "blind", 20, TracePolicy(blind, stats), meta, stats)
+    run = json.loads((dp / "summary.json").read_text())["run"]
+    run.update(checkpoint=str(tmp_path / "blind"), weights={"step": 20, "sha256": "b1d"})
+    assert run["settings"].get("instruction", True)
+    write_reports(dp, run, EpisodeLog(dp / "episodes.jsonl").records())
+    a = compare_runs([dp, tr], ["DP", "DP+oracle"])["arm_info"]["DP"]
+    assert a["language"] == "none" and a["instruction"] is False

@@ -96,6 +96,8 @@ def arm_info(run: dict[str, Any]) -> dict[str, Any]:
     out.update(
         checkpoint_found=True,
         language=policy.get("language"),
+        # A policy without a language input is never given the instruction, whatever the setting.
+        instruction=out["instruction"] and policy.get("language") != "none",
         trace_options={
             k: policy.get(k)
             for k in (
