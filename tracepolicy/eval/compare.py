@@ -12,6 +12,7 @@ from typing import Any
 
 from tracepolicy.io import atomic_write, atomic_write_json, read_json
 
+from .report import build_summary
 from .stats import effect_summary, planner_failure_warning, rate_summary, summarize_episodes
 
 # Column order and names of the Embodied-R1 appendix table.
@@ -39,9 +40,20 @@ PAPER_ROWS = {  # Embodied-R1 appendix, 50 demos per task (success %)
 }
 
 
+# Settings that may differ between the shards of one arm (a multirun over suites or task lists).
+SHARD_SETTINGS = ("suite", "tasks", "limit", "max_episode_steps")
+
+
 def load_run(path: str | os.PathLike) -> dict[str, Any]:
-    """A run folder (or its summary.json) -> {"summary", "episodes", "path"}."""
+    """A run folder (or its summary.json) -> {"summary", "episodes", "path"}.
+
+    A folder without a summary.json whose subfolders are runs (the shards of a multirun, e.g.
+    `eval.py -m suite=a,b 'out_dir=ARM/${suite.name}'`) is one arm: its shards are merged."""
     p = Path(path)
+    if p.is_dir() and not (p / "summary.json").exists():
+        shards = sorted(q for q in p.iterdir() if (q / "summary.json").is_file())
+        if shards:
+            return _merge_shards(p, [load_run(q) for q in shards])
     folder = p if p.is_dir() else p.parent
     summary_path = p / "summary.json" if p.is_dir() else p
     summary = read_json(summary_path)
@@ -61,6 +73,47 @@ def load_run(path: str | os.PathLike) -> dict[str, Any]:
                     {"suite": t["suite"], "task_id": t["task_id"], "init_state_id": k, "seed": seed}
                 )
     return {"summary": summary, "episodes": episodes, "path": str(folder)}
+
+
+def _merge_shards(folder: Path, shards: list[dict[str, Any]]) -> dict[str, Any]:
+    """One arm from several runs of the same weights, planner and protocol."""
+
+    def identity(run):
+        info = run["summary"]["run"]
+        settings = {k: v for k, v in info["settings"].items() if k not in SHARD_SETTINGS}
+        return {**{k: v for k, v in info.items() if k != "settings"}, "settings": settings}
+
+    ref = identity(shards[0])
+    for shard in shards[1:]:
+        if identity(shard) != ref:
+            diff = sorted(
+                k for k in {**ref, **identity(shard)} if ref.get(k) != identity(shard).get(k)
+            )
+            raise ValueError(
+                f"{shard['path']}: not a shard of the arm in {shards[0]['path']} "
+                f"(they differ in {', '.join(diff)}); one folder of shards is one arm"
+            )
+    episodes, seen = [], {}
+    for shard in shards:
+        for e in shard["episodes"]:
+            key = (e["suite"], e["task_id"], e["init_state_id"])
+            if key in seen:
+                raise ValueError(
+                    f"episode {key} is in two shards of {folder}: {seen[key]} and {shard['path']}"
+                )
+            seen[key] = shard["path"]
+            episodes.append(e)
+    if not all("success" in e for e in episodes):
+        raise ValueError(f"{folder}: merging shards needs each shard's episodes.jsonl")
+    run = dict(shards[0]["summary"]["run"])
+    suites = sorted({e["suite"] for e in episodes})
+    run["settings"] = {
+        **run["settings"],
+        "suite": suites[0] if len(suites) == 1 else suites,
+        "tasks": sorted({e["task_id"] for e in episodes}),
+    }
+    run["shards"] = [s["path"] for s in shards]
+    return {"summary": build_summary(run, episodes), "episodes": episodes, "path": str(folder)}
 
 
 def arm_info(run: dict[str, Any]) -> dict[str, Any]:
