@@ -24,6 +24,7 @@ from tracepolicy.envs.libero.quiet import import_robosuite_quietly
 import_robosuite_quietly()  # before robosuite's first import
 
 from robosuite.utils import transform_utils  # noqa: E402
+from tracepolicy.envs.libero import layouts  # noqa: E402
 from tracepolicy.envs.libero.camera import CameraModel, camera_model  # noqa: E402
 from tracepolicy.envs.libero.render import SceneRenderer, get_profile, retry_gl  # noqa: E402
 from tracepolicy.envs.libero.suites import EPISODE_LIMITS, TaskSpec, get_task  # noqa: E402
@@ -80,7 +81,9 @@ class ChunkResult:
 class LiberoEnv(gym.Env):
     """One LIBERO task. `reset` restores one of the task's 50 fixed init states: the one named by
     `options={"init_state_id": k}`, else the next of `init_state_ids` (passing `seed` restarts that
-    cycle). Then 10 settle steps; policy step 0 is the first step after them."""
+    cycle); or, with `options={"layout_seed": s}`, a fresh layout that the task's placement sampler
+    draws from seed s (`layouts`; the same seed gives the same state bit for bit). Then 10 settle
+    steps either way; policy step 0 is the first step after them."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "image_convention": "upright"}
 
@@ -137,6 +140,8 @@ class LiberoEnv(gym.Env):
         self._cycle_pos = 0
         self._t = 0
         self._init_state_id: int | None = None
+        self._start_state: np.ndarray | None = None
+        self._layout: layouts.SampledLayout | None = None
         self._sim_error: str | None = None
         self._raw_obs: dict = {}
 
@@ -178,6 +183,17 @@ class LiberoEnv(gym.Env):
         return self._init_state_id
 
     @property
+    def start_state(self) -> np.ndarray | None:
+        """The state the last reset restored before settling (an official init state or a sampled
+        layout's): what the official HDF5 format stores as a demo's `init_state`."""
+        return self._start_state
+
+    @property
+    def layout(self) -> layouts.SampledLayout | None:
+        """The sampled layout of the last reset; None after an official init state."""
+        return self._layout
+
+    @property
     def step_count(self) -> int:
         return self._t
 
@@ -187,7 +203,15 @@ class LiberoEnv(gym.Env):
         if seed is not None:
             self._cycle_pos = 0
         options = dict(options or {})
-        if "init_state_id" in options and options["init_state_id"] is not None:
+        layout_seed = options.pop("layout_seed", None)
+        if layout_seed is not None:
+            if options.get("init_state_id") is not None:
+                raise ValueError("reset options: give 'init_state_id' or 'layout_seed', not both")
+            if not isinstance(layout_seed, int | np.integer) or layout_seed < 0:
+                raise ValueError(f"options['layout_seed'] must be an int >= 0, got {layout_seed!r}")
+            options.pop("init_state_id", None)
+            k = None
+        elif "init_state_id" in options and options["init_state_id"] is not None:
             k = options.pop("init_state_id")
             n = self.spec_task.n_init_states
             if not isinstance(k, int | np.integer) or not 0 <= k < n:
@@ -198,29 +222,81 @@ class LiberoEnv(gym.Env):
             k = self.init_state_ids[self._cycle_pos % len(self.init_state_ids)]
             self._cycle_pos += 1
         if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; expected 'init_state_id'")
+            raise ValueError(
+                f"unknown reset options {sorted(options)}; expected 'init_state_id' or 'layout_seed'"
+            )
 
-        saved = np.random.get_state()
-        np.random.seed(fixture_seed(self.spec_task.task_id, k))
-        try:
-            self._env.reset()
-        finally:
-            np.random.set_state(saved)
+        if k is None:
+            self._layout = self._sample_layout(int(layout_seed))
+            init_state = self._layout.state
+        else:
+            saved = np.random.get_state()
+            np.random.seed(fixture_seed(self.spec_task.task_id, k))
+            try:
+                self._env.reset()
+            finally:
+                np.random.set_state(saved)
+            self._layout = None
+            init_state = self.spec_task.init_states[k]
         self._clear_gripper_memory()
-        init_state = self.spec_task.init_states[k]
         if init_state.shape != self.get_sim_state().shape:
             raise ValueError(
                 f"init state {k} of {self.spec_task.suite} task {self.spec_task.task_id} has "
                 f"{init_state.size} values; this scene's state has {self.get_sim_state().size}"
             )
+        # The same protocol for both kinds of start: restore the state, then settle.
         self._raw_obs = self._env.set_init_state(init_state)
         self._init_state_id = k
+        self._start_state = np.array(init_state, dtype=np.float64)
         self._sim_error = None
         for _ in range(SETTLE_STEPS):
             self._raw_obs, _, _, _ = self._env.step(SETTLE_ACTION)
         self._sim_error = self._check_divergence()
         self._t = 0
         return self._observation(render=True), self._info(success=False)
+
+    def _object_qpos_addrs(self) -> tuple[list[int], list[str]]:
+        """qpos addresses and names of the free-jointed (movable) objects."""
+        model = self.sim.model._model
+        addrs, names = [], []
+        for name, obj in self.robosuite_env.objects_dict.items():
+            for joint in obj.joints:
+                j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)
+                if j >= 0 and model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+                    addrs.append(int(model.jnt_qposadr[j]))
+                    names.append(name)
+        return addrs, names
+
+    def _sample_layout(self, seed: int) -> layouts.SampledLayout:
+        """Draw the layout of `seed` with LIBERO's own reset (fixtures and objects from the BDDL
+        regions), refusing draws that coincide with an official init state (`layouts`)."""
+        task = self.spec_task
+        where = f"{task.suite} task {task.task_id} layout seed {seed}"
+        addrs, names = self._object_qpos_addrs()
+        saved = np.random.get_state()
+        np.random.seed(layouts.layout_rng_seed(task.task_id, seed))
+        try:
+            # The samplers of things placed on a fixture read its pose from before the reset; a
+            # first reset of the same stream puts the fixtures there, so the draw does not depend
+            # on what the env showed before.
+            self._env.reset()
+            np.random.seed(layouts.layout_rng_seed(task.task_id, seed))
+            refused = []
+            for draw in range(layouts.MAX_DRAWS):
+                self._env.reset()  # draw >= 1: the next draw of the same stream
+                state = self.get_sim_state()
+                layouts.check_heights(state, task.init_states, addrs, names, where)
+                k, dist = layouts.nearest_init_state(state, task.init_states, addrs)
+                if dist > layouts.OVERLAP_TOLERANCE_M:
+                    state.setflags(write=False)
+                    return layouts.SampledLayout(seed, state, draw, k, dist, tuple(refused))
+                refused.append({"draw": draw, "init_state_id": k, "distance_m": dist})
+        finally:
+            np.random.set_state(saved)
+        raise layouts.LayoutError(
+            f"{where}: all {layouts.MAX_DRAWS} draws lie within {layouts.OVERLAP_TOLERANCE_M} m of an "
+            f"official init state ({refused[:3]}...); pick other layout seeds"
+        )
 
     def _clear_gripper_memory(self) -> None:
         """robosuite grippers integrate their command (`current_action`) across steps; a hard reset
@@ -266,7 +342,7 @@ class LiberoEnv(gym.Env):
         return ChunkResult(observations, rewards, terminated, truncated, info)
 
     def _step(self, action, render: bool):
-        if self._init_state_id is None:
+        if self._start_state is None:
             raise RuntimeError("call reset() before step()")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (ACTION_DIM,):
@@ -303,6 +379,7 @@ class LiberoEnv(gym.Env):
             "sim_error": self._sim_error,
             "step": self._t,
             "init_state_id": self._init_state_id,
+            "layout_seed": None if self._layout is None else self._layout.seed,
             "render_profile": self.render_profile,
         }
 
