@@ -143,3 +143,80 @@ def test_coverage_saves_each_attempt_and_a_rerun_only_runs_the_missing_ones(tmp_
     assert report["libero_goal"]["7"]["init_states"] == [0]
     row = report["libero_goal"]["7"]  # merged reports say what each row measured
     assert (row["generator"], row["seed"], row["max_steps"]) == (gen.GENERATOR_VERSION, 0, 20)
+
+
+def test_sampled_layouts_config():
+    cfg = parse_config(["layouts=sampled", "layout_seeds=50"])
+    assert cfg.layout_seeds == list(range(50))
+    assert parse_config(["layouts=sampled", "layout_seeds=[7,3]"]).layout_seeds == [7, 3]
+    assert parse_config(["layouts=sampled"]).layout_seeds == list(range(50))
+    with pytest.raises(SystemExit, match="not init_states"):
+        parse_config(["layouts=sampled", "init_states=[1]"])
+    with pytest.raises(SystemExit, match="layout_seeds needs layouts=sampled"):
+        parse_config(["layout_seeds=5"])
+    with pytest.raises(SystemExit, match="layouts must be one of"):
+        parse_config(["layouts=fresh"])
+    with pytest.raises(SystemExit, match="repeats"):
+        parse_config(["layouts=sampled", "layout_seeds=[1,1]"])
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_sampled_layout_demos_label_and_train(tmp_path):
+    from tracepolicy.envs.libero import layouts
+    from tracepolicy.planners.learned import load_samples
+
+    from tracepolicy.data import labels
+    from tracepolicy.data.generate import demo_file_mismatch
+    from tracepolicy.training.dataset import DemoDataset
+
+    cfg = GenerateConfig(
+        suite="libero_goal",
+        tasks=[8],
+        demos_per_task=2,
+        layouts="sampled",
+        layout_seeds=[0, 1, 2],
+        resolution=32,
+        cameras=["agentview"],
+        render_profile="fast",
+        out_dir=str(tmp_path),
+        progress=False,
+    )
+    table = generate(cfg)
+    assert table[8]["status"] == "written" and table[8]["layouts"] == "sampled"
+    path = tmp_path / "put_the_bowl_on_the_plate_demo.hdf5"
+    env = LiberoEnv("libero_goal", 8, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        with DemoFileReader(path) as r:
+            assert r.data_attrs["tracepolicy_layouts"] == "sampled"
+            demos = [r.demo(k) for k in r.demo_keys]
+        for demo in demos:
+            a = demo.attrs
+            assert a["tracepolicy_layout"] == "sampled" and "init_state_id" not in a
+            # The demo's init_state is the state its layout seed gives, as for official init states.
+            obs, _ = env.reset(options={"layout_seed": int(a["tracepolicy_layout_seed"])})
+            np.testing.assert_array_equal(a["init_state"], env.start_state)
+            np.testing.assert_array_equal(obs["images"]["agentview"], demo.obs["agentview_rgb"][0])
+            np.testing.assert_array_equal(demo.states[0], env.get_sim_state())
+            assert a["tracepolicy_layout_nearest_distance_m"] > layouts.OVERLAP_TOLERANCE_M
+            assert a["tracepolicy_layout_refused"] == []
+    finally:
+        env.close()
+    # Never taken for official demos, and cached apart from them.
+    assert demo_file_mismatch(path, 2, 32, ["agentview"], "fast", layouts="sampled") is None
+    assert "holds sampled layouts" in demo_file_mismatch(path, 2, 32, ["agentview"], "fast")
+    shards = sorted(p.name for p in (tmp_path / ".shards").rglob("*.hdf5"))
+    assert shards and all(p.startswith("layout") for p in shards)
+    assert all("layouts-1" in p.parent.name for p in (tmp_path / ".shards").rglob("*.hdf5"))
+    assert generate(cfg)[8]["status"] == "exists"
+
+    # The labeller, the training dataset and the learned planner take the file as it is.
+    _, checks = labels.label_file(path, check=True, progress=False)
+    failed = [c for c in checks if c.passed is False]
+    assert not failed, failed
+    ds = DemoDataset([path], cameras=["agentview"], image_size=32, progress=False)
+    assert ds.num_episodes == 2 and ds.trace_valid.all()
+    seeds = [int(d.attrs["tracepolicy_layout_seed"]) for d in demos]
+    assert ds.source_info["layouts"] == {path.name: {"init_states": [], "layout_seeds": seeds}}
+    samples = load_samples([path], image_size=32)
+    assert len(samples.traces) > 0

@@ -16,8 +16,10 @@ def cache_dir() -> Path:
     return Path(os.environ.get("TRACEPOLICY_CACHE", Path.home() / ".cache" / "tracepolicy"))
 
 
-def dataset_dir(suite: str) -> Path:
-    return cache_dir() / "datasets" / suite
+def dataset_dir(suite: str, layouts: str = "official") -> Path:
+    """Demos of official init states in `datasets/<suite>`; of sampled layouts apart, in
+    `datasets/<suite>-sampled`, so that neither kind ever stands in for the other."""
+    return cache_dir() / "datasets" / (suite if layouts == "official" else f"{suite}-{layouts}")
 
 
 def demo_file(suite: str, task_name: str) -> Path:

@@ -2,6 +2,12 @@
 then render the kept episodes by replaying their `states`.
 
     python -m tracepolicy.data generate suite=libero_goal demos_per_task=50 workers=2
+    python -m tracepolicy.data generate suite=libero_goal layouts=sampled layout_seeds=50 ...
+
+A demo starts from an official init state (`init_states`, the default) or, with `layouts=sampled`, from a
+fresh layout that the task's own placement sampler draws from each of `layout_seeds` (an int n: 0..n-1),
+never one that coincides with an official init state (`tracepolicy.envs.libero.layouts`). Sampled demos
+go to `<cache>/datasets/<suite>-sampled` by default, apart from the official ones.
 
 Every finished attempt is saved on its own (a one-demo shard, or a small JSON for a failure), so an
 interrupted run loses nothing and a rerun skips what is done; the task's `{task_name}_demo.hdf5` is
@@ -17,16 +23,20 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from tracepolicy import paths
 from tracepolicy.data.experts import GENERATOR_VERSION
+from tracepolicy.envs.libero.layouts import LAYOUT_KINDS, LAYOUT_SAMPLER_VERSION
 from tracepolicy.io import atomic_write
 
 REPORT_NAME = "generation_report.json"
 # Official obs key of each camera's frames.
 CAMERA_OBS_KEYS = {"agentview": "agentview_rgb", "robot0_eye_in_hand": "eye_in_hand_rgb"}
+# layouts=sampled without layout_seeds: as many layouts as a task has official init states.
+DEFAULT_LAYOUT_SEEDS = 50
 
 
 @dataclass
@@ -35,6 +45,8 @@ class GenerateConfig:
     tasks: list[int] | None = None  # task ids; None: every task of the suite
     demos_per_task: int = 50
     init_states: list[int] | None = None  # init state ids to draw from; None: all 50
+    layouts: str = "official"  # official (init_states) | sampled (layout_seeds)
+    layout_seeds: Any = None  # layouts=sampled: a list of seeds, or n for 0..n-1 (default 50)
     attempts_per_init: int = 2  # a failed init state is retried with another seed up to this often
     resolution: int = 128
     cameras: list[str] = field(default_factory=lambda: ["agentview", "robot0_eye_in_hand"])
@@ -57,24 +69,59 @@ class GenerateConfig:
             raise ValueError(f"resolution must be >= 8 pixels, got {self.resolution}")
         if not self.cameras:
             raise ValueError("cameras must name at least one camera")
+        if self.layouts not in LAYOUT_KINDS:
+            raise ValueError(f"layouts must be one of {LAYOUT_KINDS}, got {self.layouts!r}")
+        if self.layouts == "official":
+            if self.layout_seeds is not None:
+                raise ValueError("layout_seeds needs layouts=sampled")
+            return
+        if self.init_states is not None:
+            raise ValueError(
+                "layouts=sampled draws its own layouts: give layout_seeds, not init_states"
+            )
+        seeds = DEFAULT_LAYOUT_SEEDS if self.layout_seeds is None else self.layout_seeds
+        seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+        if not seeds or any(not isinstance(s, int) or s < 0 for s in seeds):
+            raise ValueError(f"layout_seeds must be ints >= 0 (or a count n > 0), got {seeds!r}")
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"layout_seeds has repeats: {seeds}")
+        self.layout_seeds = seeds
 
 
 @dataclass(frozen=True)
 class Job:
     task_id: int
-    init_state_id: int
+    init_state_id: int | None  # the official init state; None for a sampled layout
     rep: int  # 0 for the first attempt of an init state, 1.. for retries with other seeds
+    layout_seed: int | None = None  # the sampled layout (layouts=sampled)
+
+    @property
+    def start(self) -> int:
+        """The init state id or layout seed the attempt starts from."""
+        return self.init_state_id if self.layout_seed is None else self.layout_seed
+
+    @property
+    def reset_options(self) -> dict:
+        if self.layout_seed is None:
+            return {"init_state_id": self.init_state_id}
+        return {"layout_seed": self.layout_seed}
 
 
 # -- where things go ---------------------------------------------------------------------------
 def _out_dir(cfg: GenerateConfig) -> Path:
-    return Path(cfg.out_dir) if cfg.out_dir else paths.dataset_dir(cfg.suite)
+    return Path(cfg.out_dir) if cfg.out_dir else paths.dataset_dir(cfg.suite, cfg.layouts)
+
+
+def _layout_tag(cfg: GenerateConfig) -> str:
+    """Sampled layouts are cached apart from official ones, keyed by the sampler's version."""
+    return f"_{LAYOUT_SAMPLER_VERSION}" if cfg.layouts == "sampled" else ""
 
 
 def _render_tag(cfg: GenerateConfig) -> str:
     """Shards are only reusable by runs that render the same way with the same seed."""
     cams = "+".join(cfg.cameras)
-    return f"{cfg.resolution}px_{cfg.render_profile}_{cams}_seed{cfg.seed}_{GENERATOR_VERSION}"
+    tag = f"{cfg.resolution}px_{cfg.render_profile}_{cams}_seed{cfg.seed}_{GENERATOR_VERSION}"
+    return tag + _layout_tag(cfg)
 
 
 def _shard_dir(cfg: GenerateConfig, task_name: str) -> Path:
@@ -82,15 +129,31 @@ def _shard_dir(cfg: GenerateConfig, task_name: str) -> Path:
 
 
 def _shard_stem(job: Job) -> str:
+    if job.layout_seed is not None:
+        return f"layout{job.layout_seed:04d}_rep{job.rep}"
     return f"init{job.init_state_id:02d}_rep{job.rep}"
 
 
 def _job_seed(cfg: GenerateConfig, job: Job) -> int:
-    return int(
-        np.random.SeedSequence([cfg.seed, job.task_id, job.init_state_id, job.rep]).generate_state(
-            1
-        )[0]
-    )
+    # A spawn key of its own for sampled layouts: layout seed k and init state k get other seeds.
+    spawn = () if job.layout_seed is None else (1,)
+    seq = np.random.SeedSequence([cfg.seed, job.task_id, job.start, job.rep], spawn_key=spawn)
+    return int(seq.generate_state(1)[0])
+
+
+def _start_record(env, job: Job) -> dict:
+    """Where an attempt started, for its summary: the init state id, or the layout and its check."""
+    if job.layout_seed is None:
+        return {"init_state_id": job.init_state_id}
+    layout = env.layout
+    for r in layout.refused:  # resampled: say so where it happens (the demo records it too)
+        print(
+            f"{env.spec_task.suite} task {job.task_id} layout seed {job.layout_seed}: draw "
+            f"{r['draw']} refused, {r['distance_m'] * 1000:.1f} mm from official init state "
+            f"{r['init_state_id']}; took draw {layout.draw}",
+            file=sys.stderr,
+        )
+    return {"init_state_id": None, "layout_seed": job.layout_seed, **layout.attrs()}
 
 
 # -- one attempt (runs in a worker) ---------------------------------------------------------------
@@ -141,11 +204,11 @@ def run_job(cfg: GenerateConfig, job: Job) -> dict:
     env = _env_for(cfg, job.task_id)
     shard_dir = _shard_dir(cfg, env.spec_task.name)
     t0 = time.perf_counter()
-    ep = attempt(env, job.init_state_id, _job_seed(cfg, job), cfg.max_steps)
+    ep = attempt(env, job.reset_options, _job_seed(cfg, job), cfg.max_steps)
     t_attempt = time.perf_counter() - t0
     summary = {
         "task_id": job.task_id,
-        "init_state_id": job.init_state_id,
+        **_start_record(env, job),
         "rep": job.rep,
         "success": ep.success,
         "steps": ep.num_steps,
@@ -173,8 +236,12 @@ def run_job(cfg: GenerateConfig, job: Job) -> dict:
         robot_states=np.concatenate([obs["gripper_states"], obs["ee_pos"], quat], axis=1),
         attrs={
             "model_file": env.sim.model.get_xml(),
-            "init_state": env.spec_task.init_states[job.init_state_id],
-            "init_state_id": job.init_state_id,
+            "init_state": env.start_state,
+            **(
+                {"init_state_id": job.init_state_id}
+                if job.layout_seed is None
+                else env.layout.attrs()
+            ),
             "tracepolicy_stages": ep.stages,
             "tracepolicy_seed": _job_seed(cfg, job),
         },
@@ -189,7 +256,7 @@ def _coverage_path(cfg: GenerateConfig, job: Job) -> Path:
     """Where one coverage attempt's result is kept: a rerun with the same expert, seed and step
     limit skips it (rendering settings do not matter, coverage renders nothing)."""
     limit = "suite" if cfg.max_steps is None else str(cfg.max_steps)
-    tag = f"{GENERATOR_VERSION}_seed{cfg.seed}_steps-{limit}"
+    tag = f"{GENERATOR_VERSION}_seed{cfg.seed}_steps-{limit}{_layout_tag(cfg)}"
     return (
         _out_dir(cfg)
         / ".coverage"
@@ -205,10 +272,10 @@ def run_attempt_only(cfg: GenerateConfig, job: Job) -> dict:
 
     env = _env_for(cfg, job.task_id)
     t0 = time.perf_counter()
-    ep = attempt(env, job.init_state_id, _job_seed(cfg, job), cfg.max_steps)
+    ep = attempt(env, job.reset_options, _job_seed(cfg, job), cfg.max_steps)
     result = {
         "task_id": job.task_id,
-        "init_state_id": job.init_state_id,
+        **_start_record(env, job),
         "success": ep.success,
         "steps": ep.num_steps,
         "attempt_s": time.perf_counter() - t0,
@@ -267,8 +334,13 @@ def coverage(cfg: GenerateConfig) -> dict[int, dict]:
                 bar.update(1)
     bar.close()
     table = {}
+    starts = "layout_seeds" if cfg.layouts == "sampled" else "init_states"
+
+    def start(r):
+        return r.get("layout_seed") if cfg.layouts == "sampled" else r["init_state_id"]
+
     for t, spec in specs.items():
-        mine = sorted((r for r in results if r["task_id"] == t), key=lambda r: r["init_state_id"])
+        mine = sorted((r for r in results if r["task_id"] == t and start(r) is not None), key=start)
         ok = [r for r in mine if r["success"]]
         table[t] = {
             "task": spec.name,
@@ -277,8 +349,9 @@ def coverage(cfg: GenerateConfig) -> dict[int, dict]:
             "rate": len(ok) / len(mine) if mine else 0.0,
             "demos": 0,
             "mean_steps": float(np.mean([r["steps"] for r in ok])) if ok else None,
-            "failed_init_states": [r["init_state_id"] for r in mine if not r["success"]],
-            "init_states": [r["init_state_id"] for r in mine],
+            f"failed_{starts}": [start(r) for r in mine if not r["success"]],
+            starts: [start(r) for r in mine],
+            "layouts": cfg.layouts,
             "status": "coverage",
             # The report merges runs: each row says which expert, seed and step limit it measured.
             "generator": GENERATOR_VERSION,
@@ -334,10 +407,20 @@ def _data_attrs(cfg: GenerateConfig, task_id: int) -> dict:
         "tracepolicy_seed": cfg.seed,
         "tracepolicy_suite": cfg.suite,
         "tracepolicy_task_id": task_id,
+        "tracepolicy_layouts": cfg.layouts,
+        **(
+            {"tracepolicy_layout_sampler": LAYOUT_SAMPLER_VERSION}
+            if cfg.layouts == "sampled"
+            else {}
+        ),
     }
 
 
 def _candidate_jobs(cfg: GenerateConfig, task_id: int, n_init: int) -> list[Job]:
+    if cfg.layouts == "sampled":
+        seeds = list(cfg.layout_seeds)
+        reps = max(cfg.attempts_per_init, -(-cfg.demos_per_task // len(seeds)))
+        return [Job(task_id, None, r, layout_seed=s) for r in range(reps) for s in seeds]
     ids = list(range(n_init)) if cfg.init_states is None else list(cfg.init_states)
     for k in ids:
         if not 0 <= k < n_init:
@@ -370,11 +453,13 @@ def demo_file_mismatch(
     cameras: list[str],
     render_profile: str,
     require_ours: bool = True,
+    layouts: str = "official",
 ) -> str | None:
     """Why the demo file at `path` cannot serve a request, or None when it can.
 
-    A file of ours records its render settings (resolution, profile, cameras), which must match the
-    request; an upstream file (no tracepolicy attrs) is accepted as it is unless `require_ours`.
+    A file of ours records its render settings (resolution, profile, cameras) and the kind of its
+    layouts (official init states or sampled ones), which must match the request; an upstream file (no
+    tracepolicy attrs, official init states) is accepted as it is unless `require_ours`.
     Either kind must hold at least `demos_per_task` demos. An unreadable file raises DemoFileError.
     """
     from tracepolicy.data.hdf5 import DemoFileReader
@@ -385,6 +470,11 @@ def demo_file_mismatch(
         a, n = r.data_attrs, r.num_demos
     if n < demos_per_task:
         return f"{path} holds {n} demos; data.demos_per_task={demos_per_task} asks for more"
+    have_layouts = a.get("tracepolicy_layouts", "official")  # files before the option: official
+    if have_layouts != layouts:
+        return (
+            f"{path} holds {have_layouts} layouts; data.layouts={layouts!r} asks for {layouts} ones"
+        )
     if "tracepolicy_resolution" not in a:
         return f"{path}: an upstream file (no recorded render settings)" if require_ours else None
     res = list(np.asarray(a.get("tracepolicy_resolution")).tolist())
@@ -415,7 +505,12 @@ def _existing_file_ok(path: Path, cfg: GenerateConfig) -> bool:
 
     try:
         why = demo_file_mismatch(
-            path, cfg.demos_per_task, cfg.resolution, list(cfg.cameras), cfg.render_profile
+            path,
+            cfg.demos_per_task,
+            cfg.resolution,
+            list(cfg.cameras),
+            cfg.render_profile,
+            layouts=cfg.layouts,
         )
     except DemoFileError:
         return False  # a damaged file is made again
@@ -436,7 +531,14 @@ def generate(cfg: GenerateConfig) -> dict[int, dict]:
     pending: dict[int, list[Job]] = {}
     done: dict[int, dict[Job, bool]] = {}
     for t, spec in specs.items():
-        table[t] = {"task": spec.name, "attempts": 0, "successes": 0, "rate": 0.0, "demos": 0}
+        table[t] = {
+            "task": spec.name,
+            "attempts": 0,
+            "successes": 0,
+            "rate": 0.0,
+            "demos": 0,
+            "layouts": cfg.layouts,
+        }
         if _existing_file_ok(out_dir / f"{spec.name}_demo.hdf5", cfg):
             table[t]["status"] = "exists"
             continue
@@ -475,7 +577,7 @@ def generate(cfg: GenerateConfig) -> dict[int, dict]:
             stats[k] += summary[k]
         if summary["success"] and successes(job.task_id) <= cfg.demos_per_task:
             bar.update(1)
-        bar.set_postfix(task=job.task_id, init=job.init_state_id, ok=summary["success"])
+        bar.set_postfix(task=job.task_id, start=job.start, ok=summary["success"])
 
     if cfg.workers == 1:
         while jobs := next_jobs({}):

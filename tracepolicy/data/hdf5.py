@@ -41,6 +41,7 @@ JSON_ATTRS = (
     "tracepolicy_cameras",
     "tracepolicy_resolution",
     ATTR_STAGES,
+    "tracepolicy_layout_refused",
 )
 
 

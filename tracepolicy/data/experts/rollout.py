@@ -11,7 +11,7 @@ from .expert import ScriptedExpert
 
 @dataclass
 class Episode:
-    init_state_id: int
+    init_state_id: int | None  # None when the episode started from a sampled layout
     seed: int
     success: bool
     actions: np.ndarray  # (T, 7)
@@ -26,14 +26,18 @@ class Episode:
 
 
 def attempt(
-    env, init_state_id: int, seed: int, max_steps: int | None = None, render: bool = False
+    env, init_state_id: int | dict, seed: int, max_steps: int | None = None, render: bool = False
 ) -> Episode:
     """Run the expert once on a `LiberoEnv` from init state `init_state_id`, physics only.
 
+    `init_state_id` may also be the env's reset options, e.g. ``{"layout_seed": s}``.
     The episode ends at the first success (or at the env's episode limit / `max_steps`).
     `render=True` renders every step as it goes (the naive way, kept for benchmarks).
     """
-    env.reset(options={"init_state_id": int(init_state_id)})
+    if isinstance(init_state_id, dict):
+        env.reset(options=init_state_id)
+    else:
+        env.reset(options={"init_state_id": int(init_state_id)})
     spec = env.spec_task
     expert = ScriptedExpert(
         env.robosuite_env, np.random.default_rng(seed), spec.name, spec.language
@@ -58,7 +62,7 @@ def attempt(
             success = bool(info["is_success"])
             break
     return Episode(
-        int(init_state_id),
+        env.init_state_id,
         int(seed),
         success,
         np.asarray(actions, dtype=np.float64).reshape(-1, 7),
