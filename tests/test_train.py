@@ -428,3 +428,25 @@ def test_a_held_out_split_keeps_a_demo_to_train_on():
     assert split_demos(episodes, 4, 0.0, seed=3)[0].tolist() == list(range(20))
     with pytest.raises(ValueError, match="val_fraction=0.9: holds out 4 of 4 demos"):
         split_demos(episodes, 4, 0.9, seed=3)
+
+
+def test_a_run_records_the_layouts_it_trained_on_and_refuses_the_other_kind(tmp_path):
+    import h5py
+
+    from tracepolicy.errors import ConfigError
+
+    root = tmp_path / "sampled"
+    files = write_tiny_suite(root, tasks=(0, 1), lengths=(20, 27), size=64)
+    for f in files:  # as `generate layouts=sampled` marks them
+        with h5py.File(f, "r+") as h:
+            h["data"].attrs["tracepolicy_layouts"] = "sampled"
+            for i, key in enumerate(sorted(h["data"])):
+                h["data"][key].attrs["tracepolicy_layout"] = "sampled"
+                h["data"][key].attrs["tracepolicy_layout_seed"] = 10 + i
+    with pytest.raises(ConfigError, match="holds sampled layouts; data.layouts='official'"):
+        train(_smoke(root, "steps=1"), tmp_path / "official")
+    train(_smoke(root, "data.layouts=sampled", "steps=1"), tmp_path / "run")
+    layouts = load_policy_config(tmp_path / "run")["env"]["layouts"]
+    assert layouts == {f.name: {"init_states": [], "layout_seeds": [10, 11]} for f in files}
+    with pytest.raises(ConfigError, match="data.layouts='fresh'"):
+        check_config(_compose("data.layouts=fresh"))

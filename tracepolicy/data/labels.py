@@ -14,8 +14,8 @@ centre barely moves over its stage (a knob turns in place), the trace is the gri
 through the contact instead (up to the last step the fingers touch the part), and ``fallback`` is
 set for those steps.
 
-Replays use the task's ``LiberoEnv`` reset to the demo's ``init_state_id`` (0 if absent) with the
-fixture poses of the demo's ``model_file`` (the fixture layout is a model parameter, not part of
+Replays use the task's ``LiberoEnv`` reset to the demo's ``init_state_id`` (0 if absent), or to its
+sampled layout (``tracepolicy_layout_seed``), with the fixture poses of the demo's ``model_file`` (the fixture layout is a model parameter, not part of
 ``states``; upstream files record theirs only there): ``reset_to_demo``.
 
 Data without simulator states (LeRobot sets) is labelled from the gripper alone
@@ -255,13 +255,16 @@ def fixture_poses(model_xml: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 
 def reset_to_demo(env, demo_attrs: dict) -> int:
-    """Reset ``env`` for replaying a demo's ``states``: to its ``init_state_id`` (0 if absent),
-    then the fixture poses of its ``model_file`` (LIBERO places fixtures at random at every reset
+    """Reset ``env`` for replaying a demo's ``states``: to its ``init_state_id`` (0 if absent) or
+    its sampled layout (``tracepolicy_layout_seed``), then the fixture poses of its ``model_file`` (LIBERO places fixtures at random at every reset
     and keeps them in the model, not in ``states``: a replay in another layout is off by
     millimetres on drawers and knobs). Returns how many fixture poses were taken from the file."""
     import mujoco
 
-    env.reset(options={"init_state_id": int(demo_attrs.get("init_state_id", 0))})
+    if demo_attrs.get("tracepolicy_layout") == "sampled":
+        env.reset(options={"layout_seed": int(demo_attrs["tracepolicy_layout_seed"])})
+    else:
+        env.reset(options={"init_state_id": int(demo_attrs.get("init_state_id", 0))})
     model_xml = demo_attrs.get("model_file")
     if isinstance(model_xml, bytes):
         model_xml = model_xml.decode()

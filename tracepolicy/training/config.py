@@ -14,6 +14,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES
+from tracepolicy.envs.libero.layouts import LAYOUT_KINDS
 from tracepolicy.errors import ConfigError
 from tracepolicy.policy.config import TRACE_MODES, PolicyConfig
 from tracepolicy.training.augment import TraceAugmentation
@@ -49,6 +50,9 @@ class DataConfig:
     allow_short: bool = True
     render_resolution: int = 128  # resolution of generated demos (the policy resizes)
     render_profile: str = "libero"
+    # official: demos from the official init states (datasets/<suite>); sampled: from fresh layouts of
+    # the env's placement sampler (datasets/<suite>-sampled), none of them an official init state
+    layouts: str = "official"
     generate_workers: int = 1  # simulator processes for generation
     # LeRobot source: repo id, local root, and the trace sidecar keyed by episode and frame.
     lerobot_repo_id: str = "lerobot/libero"
@@ -148,6 +152,8 @@ def check_config(cfg: DictConfig) -> None:
         fail("trace.mode", cfg.trace.mode, f"one of {TRACE_MODES}")
     if cfg.data.source not in DATA_SOURCES:
         fail("data.source", cfg.data.source, f"one of {DATA_SOURCES}")
+    if cfg.data.layouts not in LAYOUT_KINDS:
+        fail("data.layouts", cfg.data.layouts, f"one of {LAYOUT_KINDS}")
     if cfg.wandb.mode not in WANDB_MODES:
         fail("wandb.mode", cfg.wandb.mode, f"one of {WANDB_MODES}")
     if not 0.0 <= cfg.val_fraction < 1.0:

@@ -53,6 +53,19 @@ def read_instruction(reader: DemoFileReader) -> str:
     )
 
 
+def start_layouts(reader: DemoFileReader, keys: Sequence[str]) -> dict[str, list[int]]:
+    """Where the demos `keys` start: {"init_states": official ids, "layout_seeds": sampled seeds}.
+    Upstream demos (no layout attribute) start from official init states."""
+    out: dict[str, list[int]] = {"init_states": [], "layout_seeds": []}
+    for key in keys:
+        a = reader.demo_attrs(key)
+        if a.get("tracepolicy_layout") == "sampled":
+            out["layout_seeds"].append(int(a["tracepolicy_layout_seed"]))
+        elif "init_state_id" in a:
+            out["init_states"].append(int(a["init_state_id"]))
+    return out
+
+
 @dataclass
 class SampleLayout:
     """The temporal window of a sample: Diffusion Policy's 2 observation / 16 action steps."""
@@ -140,7 +153,9 @@ class DemoDataset:
                         "resolution": list(obs0[CAMERA_HDF5_KEYS[self.cameras[0]]].shape[1:3]),
                         "image_convention": reader.image_convention,
                         "render_profile": reader.render_profile,
+                        "layouts": {},
                     }
+                self.source_info["layouts"][path.name] = start_layouts(reader, keys)
                 plan.append((path, keys, [reader.demo_length(k) for k in keys]))
         return plan
 

@@ -52,7 +52,7 @@ def demo_files(cfg: DictConfig) -> list[Path]:
     """The upstream file name of each configured task, under data.root (default: the cache)."""
     from tracepolicy.envs.libero.suites import get_task
 
-    root = Path(cfg.data.root) if cfg.data.root else dataset_dir(cfg.suite.name)
+    root = Path(cfg.data.root) if cfg.data.root else dataset_dir(cfg.suite.name, cfg.data.layouts)
     return [root / f"{get_task(cfg.suite.name, t).name}_demo.hdf5" for t in suite_tasks(cfg)]
 
 
@@ -69,6 +69,7 @@ def _mismatch(cfg: DictConfig, path: Path, demos: int | None = None) -> str | No
             list(cfg.policy.cameras),
             cfg.data.render_profile,
             require_ours=False,
+            layouts=cfg.data.layouts,
         )
     except DemoFileError as exc:
         if cfg.data.root or not cfg.data.generate:
@@ -125,6 +126,7 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
             resolution=cfg.data.render_resolution,
             render_profile=cfg.data.render_profile,
             cameras=list(cfg.policy.cameras),
+            layouts=cfg.data.layouts,
             out_dir=cfg.data.root,
             workers=cfg.data.generate_workers,
             seed=cfg.seed,
@@ -201,4 +203,6 @@ def env_metadata(cfg: DictConfig, dataset) -> dict[str, Any]:
         "trace_mode": cfg.trace.mode,
         "data_source": cfg.data.source,
         "num_demos": getattr(dataset, "num_episodes", None),
+        # {file: {"init_states": [...], "layout_seeds": [...]}}: the scenes it trained on
+        "layouts": info.get("layouts"),
     }
