@@ -4,7 +4,10 @@
 # the last checkpoint and skips finished episodes.
 #
 #   1. scripted-expert demonstrations from init states DEMO_INITS (kept apart from the evaluation's
-#      init states FIRST_EVAL_INIT .. FIRST_EVAL_INIT+EPISODES-1, so no arm is tested on a training scene)
+#      init states FIRST_EVAL_INIT .. FIRST_EVAL_INIT+EPISODES-1, so no arm is tested on a training scene);
+#      with LAYOUTS=sampled, from fresh layouts of the task's own placement sampler instead (layout seeds
+#      DEMO_SEEDS, a count n for 0..n-1 or a list), none of which coincides with an official init state.
+#      Either way the demo files are checked against the evaluation's init states before training.
 #   2. ground-truth trace labels (sidecar files)
 #   3. DP (trace=none) and DP+trace ($TRACE_ARM, default trace=tokens): same data, seed and budget; trained
 #      side by side with one thread each (on 2 cores this beats running them one after the other with two
@@ -27,6 +30,8 @@ SUITE=${SUITE:-libero_goal}
 TASKS=${TASKS:-[1,8]}
 DEMOS=${DEMOS:-10}
 DEMO_INITS=${DEMO_INITS:-[10,11,12,13,14,15,16,17,18,19,20,21,22,23,24,25,26,27,28,29]}
+LAYOUTS=${LAYOUTS:-official}
+DEMO_SEEDS=${DEMO_SEEDS:-20}
 STEPS=${STEPS:-800}
 BATCH=${BATCH:-32}
 EPISODES=${EPISODES:-5}
@@ -36,10 +41,17 @@ FIRST_EVAL_INIT=${FIRST_EVAL_INIT:-0}
 PLANNER_STEPS=${PLANNER_STEPS:-1000}
 NUM_ENVS=${NUM_ENVS:-2}
 OUT=${OUT:-runs/main}
-DATA_DIR=${TRACEPOLICY_CACHE:-$HOME/.cache/tracepolicy}/datasets/$SUITE
+case "$LAYOUTS" in
+official) DATA_DIR=${TRACEPOLICY_CACHE:-$HOME/.cache/tracepolicy}/datasets/$SUITE
+    STARTS="init_states=$DEMO_INITS" ;;
+sampled) DATA_DIR=${TRACEPOLICY_CACHE:-$HOME/.cache/tracepolicy}/datasets/$SUITE-sampled
+    STARTS="layout_seeds=$DEMO_SEEDS" ;;
+*) echo "experiment: LAYOUTS=$LAYOUTS; expected official or sampled" >&2; exit 2 ;;
+esac
 mkdir -p "$OUT"
 
 # Evaluation init states must not be demo init states (a demo's scene would be a training example).
+if [ "$LAYOUTS" = official ]; then
 $PY - "$DEMO_INITS" "$FIRST_EVAL_INIT" "$EPISODES" <<'EOF'
 import json, sys
 demo, first, n = set(json.loads(sys.argv[1])), int(sys.argv[2]), int(sys.argv[3])
@@ -47,13 +59,28 @@ both = sorted(demo & set(range(first, first + n)))
 if both:
     sys.exit(f"experiment: DEMO_INITS and the evaluation init states overlap at {both}")
 EOF
+fi
 
-DATA="suite=$SUITE suite.tasks=$TASKS data.demos_per_task=$DEMOS data.render_resolution=64 data.render_profile=fast"
+DATA="suite=$SUITE suite.tasks=$TASKS data.demos_per_task=$DEMOS data.render_resolution=64 data.render_profile=fast data.layouts=$LAYOUTS"
 TRAIN="$DATA preset=cpu steps=$STEPS batch_size=$BATCH save_every=200 log_every=50 resume=true num_threads=1 $BOTH_ARMS"
 EVAL="suite=$SUITE tasks=$TASKS episodes_per_task=$EPISODES first_init_state=$FIRST_EVAL_INIT num_envs=$NUM_ENVS videos_per_task=1"
 
 $PY -m tracepolicy.data generate suite="$SUITE" "tasks=$TASKS" demos_per_task="$DEMOS" \
-    "init_states=$DEMO_INITS" resolution=64 render_profile=fast workers=2
+    layouts="$LAYOUTS" "$STARTS" resolution=64 render_profile=fast workers=2
+# What the files hold, not only what was asked: a file made earlier from other starts is refused too.
+$PY - "$DATA_DIR" "$SUITE" "$TASKS" "$FIRST_EVAL_INIT" "$EPISODES" <<'EOF'
+import json, sys
+from pathlib import Path
+from tracepolicy.data.generate import held_out_violations
+from tracepolicy.envs.libero import get_task
+root, suite, tasks = Path(sys.argv[1]), sys.argv[2], json.loads(sys.argv[3])
+first, n = int(sys.argv[4]), int(sys.argv[5])
+files = [root / f"{get_task(suite, t).name}_demo.hdf5" for t in tasks]
+bad = [v for f in files if f.is_file() for v in held_out_violations(f, list(range(first, first + n)))]
+if bad:
+    sys.exit(f"experiment: demos start at the evaluation init states {first}..{first + n - 1}: "
+             f"{bad[:5]} (delete those files to make them again)")
+EOF
 $PY -m tracepolicy.data label path="$DATA_DIR"
 
 # Both arms at once, one thread each; a failure of either stops the script.

@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 from tracepolicy.envs.libero import LiberoEnv
 
-from tracepolicy.data.generate import REPORT_NAME, GenerateConfig, generate, parse_config
+from tracepolicy.data.generate import (
+    REPORT_NAME,
+    GenerateConfig,
+    generate,
+    held_out_violations,
+    parse_config,
+)
 from tracepolicy.data.hdf5 import DemoFileReader
 
 
@@ -92,6 +98,10 @@ def test_generate_two_demos_replay_and_resume(tmp_path):
 
     report = json.loads((tmp_path / REPORT_NAME).read_text())
     assert report["libero_goal"]["8"]["successes"] == 2
+    # Held out: evaluating on init states 3-4 is clear of these demos, on 0-2 it is not.
+    assert held_out_violations(path, [3, 4]) == []
+    ids = sorted({int(d.attrs["init_state_id"]) for d in (demo,)})
+    assert held_out_violations(path, [0, 1, 2])[-1].endswith(f"official init state {ids[-1]}")
 
     # A rerun with the file in place does nothing; with the file gone it rebuilds from the shards
     # without a single new attempt.
@@ -209,6 +219,7 @@ def test_sampled_layout_demos_label_and_train(tmp_path):
     assert shards and all(p.startswith("layout") for p in shards)
     assert all("layouts-1" in p.parent.name for p in (tmp_path / ".shards").rglob("*.hdf5"))
     assert generate(cfg)[8]["status"] == "exists"
+    assert held_out_violations(path, list(range(50))) == []  # no official init state is near
 
     # The labeller, the training dataset and the learned planner take the file as it is.
     _, checks = labels.label_file(path, check=True, progress=False)

@@ -20,13 +20,12 @@ LAYOUT_KINDS = ("official", "sampled")
 # Part of the shard cache key of generated demos: bump it when a seed would map to another layout.
 LAYOUT_SAMPLER_VERSION = "layouts-1"
 # A sampled layout coincides with an official init state when every movable object stands within this
-# distance (metres) of its place there. Measured with the env's sampler (50 draws each of libero_goal
-# task 8, libero_spatial task 5, libero_10 task 9): distinct official init states of a task are never
-# closer than 4.2 mm to each other (median nearest neighbour 10-16 mm, the BDDL regions are a few cm wide),
-# and fresh draws land 4.8-6.4 mm (median 10-12 mm) from the nearest official one. 2 mm is well below
-# the closest pair that LIBERO itself counts as two evaluation scenes, and far above float noise (a
-# replayed state is exact). Positions only: a draw that also differs in yaw differs more, so leaving
-# yaw out can only refuse more.
+# distance (metres) of its place there. Measured on libero_goal task 8, libero_spatial task 5 and
+# libero_10 task 9: their distinct official init states are never closer than 4.2 mm to each other
+# (median nearest neighbour 10-16 mm; the BDDL regions are a few cm wide), and 50 fresh draws each land
+# 4.8-6.4 mm at the least (median 10-12 mm) from the nearest official one. 2 mm is half the closest pair
+# that LIBERO itself counts as two evaluation scenes, and far above float noise (a replay is exact).
+# Positions only: a draw that also differs in yaw differs more, so leaving yaw out can only refuse more.
 OVERLAP_TOLERANCE_M = 0.002
 # A draw whose object stands this far above or below every official init state's height of that object
 # is not a layout of the task: LIBERO's samplers for things placed on a fixture read the fixture's

@@ -446,6 +446,33 @@ def _assemble(cfg: GenerateConfig, task_id: int, name: str, kept: list[Job]) -> 
     return write_demo_file(out, demos(), _data_attrs(cfg, task_id))
 
 
+def held_out_violations(path: Path, eval_init_states: list[int]) -> list[str]:
+    """The demos of the file at `path` that start where evaluation does (empty: none does).
+
+    A demo of an official init state violates when its id is one of `eval_init_states`; one of a
+    sampled layout when it was recorded within `OVERLAP_TOLERANCE_M` of an official init state (the
+    generator refuses those); a demo that records neither cannot be vouched for."""
+    from tracepolicy.data.hdf5 import DemoFileReader
+    from tracepolicy.envs.libero.layouts import OVERLAP_TOLERANCE_M
+
+    held_out = {int(k) for k in eval_init_states}
+    out = []
+    with DemoFileReader(path, validate=False) as r:
+        for key in r.demo_keys:
+            a = r.demo_attrs(key)
+            where = f"{path.name} {key}"
+            if a.get("tracepolicy_layout") == "sampled":
+                d = float(a.get("tracepolicy_layout_nearest_distance_m", -1.0))
+                if d <= OVERLAP_TOLERANCE_M:
+                    k = a.get("tracepolicy_layout_nearest_init_state")
+                    out.append(f"{where}: a sampled layout {d * 1000:.1f} mm from init state {k}")
+            elif "init_state_id" not in a:
+                out.append(f"{where}: records no init_state_id or layout seed")
+            elif int(a["init_state_id"]) in held_out:
+                out.append(f"{where}: official init state {int(a['init_state_id'])}")
+    return out
+
+
 def demo_file_mismatch(
     path: Path,
     demos_per_task: int,
