@@ -92,8 +92,8 @@ def test_a_draw_that_coincides_is_refused_and_the_next_draw_is_recorded(env, mon
 
 @pytest.mark.sim
 def test_a_sampler_that_misplaces_objects_on_fixtures_is_refused():
-    # libero_spatial task 9 starts the bowl on the cabinet; LIBERO's sampler for it reads the
-    # cabinet's pose from before the reset and puts the bowl 0.9 m above it.
+    # libero_spatial task 9 starts the bowl on the cabinet; LIBERO's sampler, under the env's soft
+    # reset, puts it 0.9 m above the cabinet top.
     env = _env("libero_spatial", 9)
     try:
         with pytest.raises(layouts.LayoutError, match="akita_black_bowl_1 at z="):

@@ -276,9 +276,9 @@ class LiberoEnv(gym.Env):
         saved = np.random.get_state()
         np.random.seed(layouts.layout_rng_seed(task.task_id, seed))
         try:
-            # The samplers of things placed on a fixture read its pose from before the reset; a
-            # first reset of the same stream puts the fixtures there, so the draw does not depend
-            # on what the env showed before.
+            # Things placed on a fixture land where the previous reset's layout decides (seen in
+            # libero_spatial task 9); a first reset of the same stream makes that layout this
+            # seed's own, so the draw does not depend on what the env showed before.
             self._env.reset()
             np.random.seed(layouts.layout_rng_seed(task.task_id, seed))
             refused = []

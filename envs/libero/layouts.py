@@ -28,8 +28,8 @@ LAYOUT_SAMPLER_VERSION = "layouts-1"
 # Positions only: a draw that also differs in yaw differs more, so leaving yaw out can only refuse more.
 OVERLAP_TOLERANCE_M = 0.002
 # A draw whose object stands this far above or below every official init state's height of that object
-# is not a layout of the task: LIBERO's samplers for things placed on a fixture read the fixture's
-# pose before it is moved, e.g. libero_spatial task 9 puts the bowl 0.9 m above the cabinet.
+# is not a layout of the task: in libero_spatial task 9 LIBERO's sampler, under the env's soft reset,
+# puts the bowl 0.9 m above the cabinet top that the official init states put it on.
 HEIGHT_MARGIN_M = 0.02
 # Refused draws are replaced by the next draws of the same seed's stream, at most this often.
 MAX_DRAWS = 20
