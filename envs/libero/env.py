@@ -26,7 +26,7 @@ import_robosuite_quietly()  # before robosuite's first import
 from robosuite.utils import transform_utils  # noqa: E402
 from tracepolicy.envs.libero.camera import CameraModel, camera_model  # noqa: E402
 from tracepolicy.envs.libero.render import SceneRenderer, get_profile, retry_gl  # noqa: E402
-from tracepolicy.envs.libero.suites import EPISODE_LIMITS, TaskSpec, get_task  # noqa: E402
+from tracepolicy.envs.libero.suites import TaskSpec, episode_limit, get_task  # noqa: E402
 
 DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
 SETTLE_STEPS = 10
@@ -102,7 +102,7 @@ class LiberoEnv(gym.Env):
         self.height, self.width = _resolution(resolution)
         self.render_profile = get_profile(render_profile).name
         self.max_episode_steps = (
-            EPISODE_LIMITS[suite] if max_episode_steps is None else int(max_episode_steps)
+            episode_limit(suite) if max_episode_steps is None else int(max_episode_steps)
         )
         if self.max_episode_steps <= 0:
             raise ValueError(f"max_episode_steps must be positive, got {max_episode_steps!r}")

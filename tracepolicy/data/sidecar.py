@@ -155,7 +155,7 @@ class DemoLabels:
 
 def task_of_file(data_attrs: dict, path: Path) -> tuple[str, int]:
     """(suite, task id) of a demo file: ours record it; upstream files name their BDDL file."""
-    from tracepolicy.envs.libero import SUITES, task_names
+    from tracepolicy.envs.libero import SUITES, available_suites, task_names
 
     if "tracepolicy_suite" in data_attrs and "tracepolicy_task_id" in data_attrs:
         return str(data_attrs["tracepolicy_suite"]), int(data_attrs["tracepolicy_task_id"])
@@ -166,8 +166,9 @@ def task_of_file(data_attrs: dict, path: Path) -> tuple[str, int]:
             "bddl_file_name, so the task is unknown"
         )
     folder, stem = Path(bddl).parent.name, Path(bddl).stem
+    # The folder names the suite (a perturbed one too); else the first standard suite with the task.
     for suite in [folder] + [s for s in SUITES if s != folder]:
-        if suite in SUITES and stem in task_names(suite):
+        if suite in available_suites() and stem in task_names(suite):
             return suite, task_names(suite).index(stem)
     raise LabelError(f"{path}: bddl_file_name {bddl!r} is no task of the LIBERO suites {SUITES}")
 

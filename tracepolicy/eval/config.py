@@ -13,7 +13,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
-from tracepolicy.training.config import SuiteConfig
+from tracepolicy.training.config import SuiteConfig, register_suite_configs
 
 from .harness import EvalSettings
 
@@ -64,6 +64,7 @@ class EvalConfig:
 
 def register_configs() -> None:
     ConfigStore.instance().store(name="eval_schema", node=EvalConfig)
+    register_suite_configs()
 
 
 def eval_config(cfg: Any) -> EvalConfig:

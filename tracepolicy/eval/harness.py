@@ -27,7 +27,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from tracepolicy.batch_keys import DROP_INSTRUCTION
-from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES, get_task, n_tasks
+from tracepolicy.envs.libero import check_suite_name, episode_limit, get_task, n_tasks
 from tracepolicy.errors import ConfigError, OutputExistsError
 from tracepolicy.io import atomic_write_json, read_json
 from tracepolicy.observations import ObsHistory, build_obs_batch
@@ -69,8 +69,7 @@ class EvalSettings:
         def fail(key: str, expected: str) -> None:
             raise ConfigError(f"{key}={getattr(self, key)!r}: expected {expected}")
 
-        if self.suite not in SUITES:
-            fail("suite", f"one of {', '.join(SUITES)}")
+        check_suite_name(self.suite)
         if self.episodes_per_task < 1:
             fail("episodes_per_task", "a positive integer")
         if self.first_init_state < 0:
@@ -94,7 +93,7 @@ class EvalSettings:
 
     @property
     def limit(self) -> int:
-        return self.max_episode_steps or EPISODE_LIMITS[self.suite]
+        return self.max_episode_steps or episode_limit(self.suite)
 
     def init_state_ids(self) -> list[int]:
         return list(range(self.first_init_state, self.first_init_state + self.episodes_per_task))

@@ -13,8 +13,10 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from tracepolicy.envs.libero import EPISODE_LIMITS, SUITES
+from tracepolicy.envs.libero import available_suites, base_suite
+from tracepolicy.envs.libero import episode_limit as suite_episode_limit
 from tracepolicy.errors import ConfigError
+from tracepolicy.paths import config_dir
 from tracepolicy.policy.config import TRACE_MODES, PolicyConfig
 from tracepolicy.training.augment import TraceAugmentation
 
@@ -26,7 +28,7 @@ DATA_SOURCES = ("hdf5", "lerobot")
 class SuiteConfig:
     name: str = "libero_goal"
     tasks: list[int] | None = None  # task ids; None = every task of the suite
-    episode_limit: int | None = None  # None = the suite's limit (EPISODE_LIMITS)
+    episode_limit: int | None = None  # None = the suite's limit (envs/libero/suites.py)
     requery_every: int | None = None  # the paper's trace schedule for the suite (libero_10: 15)
 
 
@@ -116,8 +118,23 @@ class TrainConfig:
     progress: bool = True
 
 
+def register_suite_configs() -> None:
+    """`suite=<name>` for every suite without its own configs/suite/<name>.yaml: its base suite's
+    yaml (the trace schedule of libero_10 holds for libero_10_swap too) under its own name."""
+    folder = config_dir() / "suite"
+    store = ConfigStore.instance()
+    for suite in available_suites():
+        if (folder / f"{suite}.yaml").is_file():
+            continue
+        base = base_suite(suite)
+        node = OmegaConf.load(folder / f"{base}.yaml") if base else OmegaConf.create({})
+        node.name = suite
+        store.store(group="suite", name=suite, node=node)
+
+
 def register_configs() -> None:
     ConfigStore.instance().store(name="train_schema", node=TrainConfig)
+    register_suite_configs()
     # `${tp.or:${output_dir},default}`: hydra's run dir (train.log) is output_dir when one is given.
     OmegaConf.register_new_resolver(
         "tp.or", lambda value, default: default if value is None else value, replace=True
@@ -133,7 +150,7 @@ def requery_every(cfg: DictConfig) -> int | None:
 
 
 def episode_limit(cfg: DictConfig) -> int:
-    return cfg.suite.episode_limit or EPISODE_LIMITS[cfg.suite.name]
+    return cfg.suite.episode_limit or suite_episode_limit(cfg.suite.name)
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -142,8 +159,8 @@ def check_config(cfg: DictConfig) -> None:
     def fail(key: str, value: Any, expected: str) -> None:
         raise ConfigError(f"train config {key}={value!r}: expected {expected}")
 
-    if cfg.suite.name not in SUITES:
-        fail("suite.name", cfg.suite.name, f"one of {list(SUITES)}")
+    if cfg.suite.name not in available_suites():
+        fail("suite.name", cfg.suite.name, f"one of {', '.join(available_suites())}")
     if cfg.trace.mode not in TRACE_MODES:
         fail("trace.mode", cfg.trace.mode, f"one of {TRACE_MODES}")
     if cfg.data.source not in DATA_SOURCES:
