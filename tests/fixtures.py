@@ -167,3 +167,30 @@ def write_tiny_suite(
             write_sidecar(path, paths, requery_every)
         files.append(path)
     return files
+
+
+# Normalisation statistics of a tiny policy: actions and states in [-1, 1].
+TINY_STATS = {
+    "action": {"min": [-1.0] * 7, "max": [1.0] * 7},
+    "state": {"min": [-1.0] * 8, "max": [1.0] * 8},
+}
+
+
+def save_tiny_checkpoint(run_dir, env_meta: dict, instructions: list[str], trace_mode="none"):
+    """An untrained smoke-size TracePolicy (agentview only, 2 denoising steps) saved as step 1 of
+    `run_dir`, with `env_meta` as its config.json `env` (what training records: suite, tasks, ...)."""
+    import torch
+
+    from tracepolicy.policy import PolicyConfig, TracePolicy
+    from tracepolicy.training.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    cfg = PolicyConfig.preset(
+        "smoke",
+        cameras=["agentview"],
+        trace_mode=trace_mode,
+        instructions=list(instructions),
+        num_inference_steps=2,
+    )
+    policy = TracePolicy(cfg, TINY_STATS).eval()
+    return save_checkpoint(run_dir, 1, policy, {"env": env_meta, "train": {}}, TINY_STATS)

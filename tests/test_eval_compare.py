@@ -45,6 +45,7 @@ def _write_run(
         "label": label,
         "extra": {},
         "settings": {
+            "suite": suite,
             "limit": 300,
             "seed": 0,
             "num_envs": 1,
@@ -181,4 +182,48 @@ def test_compare_records_what_each_arm_was(tmp_path):
     assert a["language"] == "learned" and a["trace_options"]["trace_late_fusion"] is True
     assert a["training"]["samples_per_task"] == 20 * 8 / 2 and a["step"] == 20
     assert result["arm_info"]["DP"]["checkpoint_found"] is False
-    assert "| DP+oracle | tokens | image | learned | no | oracle | 20 | 80 |" in markdown(result)
+    row = "| DP+oracle | libero_goal | - | tokens | image | learned | no | oracle | 20 | 80 |"
+    assert row in markdown(result)
+
+
+def test_runs_on_different_suites_are_compared_only_when_asked(tmp_path):
+    from tracepolicy.errors import ConfigError
+    from tracepolicy.eval.cli import main
+
+    goal = _write_run(tmp_path / "goal", "DP", {8: [1, 0, 1, 1]})
+    swap = _write_run(tmp_path / "swap", "DP swap", {8: [0, 0, 1, 0]}, suite="libero_goal_swap")
+    again = _write_run(tmp_path / "again", "DP again", {8: [1, 0, 1, 1]})
+    with pytest.raises(ConfigError, match=r"different suites .*libero_goal_swap.*--allow-suites"):
+        compare_runs([goal, swap])
+    with pytest.raises(SystemExit) as refused:  # a user error: one line, exit status 2
+        main(["compare", str(goal), str(swap), "--out", str(tmp_path / "c0")])
+    assert refused.value.code == 2
+    assert (
+        main(
+            [
+                "compare",
+                str(goal),
+                str(swap),
+                str(again),
+                "--allow-suites",
+                "--out",
+                str(tmp_path / "c"),
+            ]
+        )
+        == 0
+    )
+    saved = json.loads((tmp_path / "c" / "compare.json").read_text())
+    assert saved["suite_of_arm"] == {
+        "DP": "libero_goal",
+        "DP swap": "libero_goal_swap",
+        "DP again": "libero_goal",
+    }
+    assert saved["suites"]["libero_goal"]["DP"]["successes"] == 3
+    assert saved["suites"]["libero_goal_swap"]["DP swap"]["successes"] == 1
+    assert saved["suites"]["libero_goal_swap"]["DP"] is None
+    # The two arms on libero_goal are checked against each other; the swap arm is not.
+    assert saved["identical_episodes"]["identical"] and saved["identical_episodes"]["episodes"] == 4
+    md = (tmp_path / "c" / "compare.md").read_text()
+    assert "DP on libero_goal, DP swap on libero_goal_swap, DP again on libero_goal" in md
+    assert "| DP swap | libero_goal_swap | - |" in md  # the Arms table names the evaluated suite
+    assert "| libero_goal_swap | 8: task_8 | - | 25.0 [5, 70] | - |" in md

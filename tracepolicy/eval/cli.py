@@ -26,15 +26,59 @@ def settings_from_config(cfg: EvalConfig, ckpt_env: dict[str, Any]) -> EvalSetti
         profile = ckpt_env.get("render_profile") or "libero"
     # `suite=libero_goal` on the command line selects configs/suite/<name>.yaml (the group train.py uses too).
     suite = cfg.suite.name
-    if ckpt_env.get("suite") and ckpt_env["suite"] != suite:
-        print(
-            f"note: the checkpoint was trained on {ckpt_env['suite']}, evaluating on {suite}",
-            file=sys.stderr,
-        )
     protocol = {f.name: getattr(cfg, f.name) for f in fields(EvalSettings)}
+    tasks = protocol["tasks"]
+    trained = ckpt_env.get("suite")
+    if trained and trained != suite:
+        tasks = sorted(cross_suite_tasks(trained, ckpt_env.get("tasks"), suite, tasks))
+        print(
+            f"note: the checkpoint was trained on {trained}, evaluating on {suite}", file=sys.stderr
+        )
     return EvalSettings(
-        **{**protocol, "suite": suite, "requery_every": requery, "render_profile": profile}
+        **{
+            **protocol,
+            "suite": suite,
+            "tasks": tasks,
+            "requery_every": requery,
+            "render_profile": profile,
+        }
     )
+
+
+def cross_suite_tasks(
+    trained_suite: str, trained_tasks: list[int] | None, suite: str, tasks: list[int] | None
+) -> dict[int, int]:
+    """{evaluated task id in `suite`: the trained task of `trained_suite` it stands for}.
+
+    `tasks=None` evaluates the counterpart of every trained task; explicit `tasks` (ids of `suite`)
+    must each stand for a trained task. Either way a task without a counterpart is refused."""
+    from tracepolicy.envs.libero import counterpart_tasks, get_task, n_tasks
+
+    if trained_tasks is None:
+        trained_tasks = list(range(n_tasks(trained_suite)))
+    if tasks is None:
+        forward = counterpart_tasks(trained_suite, list(trained_tasks), suite)
+        return {evaluated: trained for trained, evaluated in forward.items()}
+    back = counterpart_tasks(suite, [int(t) for t in tasks], trained_suite)
+    for evaluated, trained in back.items():
+        if trained not in trained_tasks:
+            raise ConfigError(
+                f"tasks={list(tasks)}: task {evaluated} of {suite} "
+                f"({get_task(suite, evaluated).language!r}) stands for task {trained} of "
+                f"{trained_suite}, which the checkpoint was not trained on (it was on {trained_tasks})"
+            )
+    return back
+
+
+def trained_on(ckpt_env: dict[str, Any], settings: EvalSettings) -> dict[str, Any] | None:
+    """What run.json records of the training suite (None when the checkpoint does not say)."""
+    trained = ckpt_env.get("suite")
+    if not trained:
+        return None
+    if trained == settings.suite:
+        return {"suite": trained, "tasks": None}
+    pairs = cross_suite_tasks(trained, ckpt_env.get("tasks"), settings.suite, settings.tasks)
+    return {"suite": trained, "tasks": {str(k): v for k, v in sorted(pairs.items())}}
 
 
 def _render_resolution(cfg: EvalConfig, ckpt_env: dict[str, Any]) -> int | None:
@@ -134,6 +178,7 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
             checkpoint=checkpoint,
             label=label,
             progress=cfg.progress,
+            trained_on=trained_on(ckpt_env, settings),
         )
         print(Path(out_dir, "results.md").read_text())
         print(f"results: {out_dir}/summary.json")
@@ -164,6 +209,11 @@ def main(argv: list[str] | None = None) -> int:
         "--allow-mismatch",
         action="store_true",
         help="exit 0 even if the arms ran different episodes",
+    )
+    c.add_argument(
+        "--allow-suites",
+        action="store_true",
+        help="compare runs that evaluated different suites (e.g. a suite and its perturbation)",
     )
     r = sub.add_parser(
         "report", help="rebuild summary.json/results.md of a run from its episodes.jsonl"
@@ -203,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         from .compare import markdown, write_comparison
 
         out = args.out or str(Path(args.runs[0]).parent / "compare")
-        result = write_comparison(args.runs, out, args.labels)
+        result = write_comparison(args.runs, out, args.labels, args.allow_suites)
         print(markdown(result))
         print(f"written: {out}/compare.md, compare.json, compare.png")
         for w in result["warnings"]:

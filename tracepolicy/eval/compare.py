@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from tracepolicy.errors import ConfigError
 from tracepolicy.io import atomic_write, atomic_write_json, read_json
 
 from .stats import planner_failure_warning, rate_summary, summarize_episodes
@@ -75,6 +76,7 @@ def arm_info(run: dict[str, Any]) -> dict[str, Any]:
     planner = info.get("planner") or {}
     out: dict[str, Any] = {
         "suite": settings.get("suite"),
+        "trained_on": (info.get("trained_on") or {}).get("suite"),
         "instruction": bool(settings.get("instruction", True)),
         "planner": planner.get("name") if planner else None,
         "checkpoint": info.get("checkpoint"),
@@ -90,6 +92,7 @@ def arm_info(run: dict[str, Any]) -> dict[str, Any]:
     if config is None:
         return out
     policy, train, env = config.get("policy", {}), config.get("train", {}), config.get("env", {})
+    out["trained_on"] = out["trained_on"] or env.get("suite")
     tasks = env.get("tasks") or []
     batch = train.get("batch_size")
     step = out["step"] if out["step"] is not None else train.get("steps")
@@ -187,21 +190,53 @@ def check_identical_episodes(runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def run_suite(run: dict[str, Any]) -> str | None:
+    """The suite a run evaluated."""
+    return (run["summary"]["run"].get("settings") or {}).get("suite")
+
+
+def check_identical_episodes_per_suite(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """`check_identical_episodes` among the arms of each evaluated suite: arms on different suites
+    run other scenes (and seeds) by design, so only arms on the same suite can match."""
+    groups: dict[str | None, list[dict[str, Any]]] = {}
+    for r in runs:
+        groups.setdefault(run_suite(r), []).append(r)
+    checks = [check_identical_episodes(g) for g in groups.values() if len(g) > 1]
+    return {
+        "identical": all(c["identical"] for c in checks),
+        "episodes": sum(c["episodes"] for c in checks),
+        "start_states_checked": all(c["start_states_checked"] for c in checks),
+        "problems": [p for c in checks for p in c["problems"]][:20],
+        "per_suite": True,
+    }
+
+
 def _label(run: dict[str, Any], i: int) -> str:
     r = run["summary"]["run"]
     return r.get("label") or f"run{i}:{Path(run['path']).name}"
 
 
-def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None) -> dict[str, Any]:
+def compare_runs(
+    paths: list[str | os.PathLike], labels: list[str] | None = None, allow_suites: bool = False
+) -> dict[str, Any]:
+    """The comparison of runs; runs that evaluated different suites only with `allow_suites`."""
     runs = [load_run(p) for p in paths]
     if len(runs) < 2:
         raise ValueError("compare needs at least two runs")
+    suites_of = [run_suite(r) for r in runs]
+    mixed = len(set(suites_of)) > 1
+    if mixed and not allow_suites:
+        raise ConfigError(
+            "the runs evaluated different suites ("
+            + ", ".join(f"{r['path']}: {s}" for r, s in zip(runs, suites_of, strict=True))
+            + "); pass --allow-suites to put them side by side"
+        )
     if labels is None:
         labels = [_label(r, i) for i, r in enumerate(runs)]
         labels = [lb if labels.count(lb) == 1 else f"{lb} ({i})" for i, lb in enumerate(labels)]
     if len(labels) != len(runs) or len(set(labels)) != len(labels):
         raise ValueError(f"need one distinct label per run, got {labels} for {len(runs)} runs")
-    check = check_identical_episodes(runs)
+    check = check_identical_episodes_per_suite(runs) if mixed else check_identical_episodes(runs)
     task_keys = sorted({(t["suite"], t["task_id"]) for r in runs for t in r["summary"]["tasks"]})
     names = {
         (t["suite"], t["task_id"]): t["task_name"] for r in runs for t in r["summary"]["tasks"]
@@ -260,6 +295,7 @@ def compare_runs(paths: list[str | os.PathLike], labels: list[str] | None = None
     return {
         "labels": labels,
         "runs": [r["path"] for r in runs],
+        "suite_of_arm": dict(zip(labels, suites_of, strict=True)),
         "identical_episodes": check,
         "tasks": tasks,
         "suites": suites,
@@ -289,26 +325,36 @@ def markdown(result: dict[str, Any]) -> str:
     labels = result["labels"]
     check = result["identical_episodes"]
     lines = ["# Comparison", ""]
-    if check["identical"]:
-        what = "init states, seeds" + (" and start states" if check["start_states_checked"] else "")
-        lines.append(f"All arms ran the identical {check['episodes']} episodes (same {what}).")
-    else:
+    per_suite = " on the same suite" if check.get("per_suite") else ""
+    if per_suite:
+        lines.append(
+            "The arms evaluated different suites: "
+            + ", ".join(f"{lb} on {result['suite_of_arm'][lb]}" for lb in labels)
+            + ". Only arms on the same suite can run identical episodes."
+        )
+    if not check["identical"]:
         lines.append("**WARNING: the arms did not run identical episodes:**")
         lines += [f"- {p}" for p in check["problems"]]
+    elif check["episodes"]:  # zero: no two arms on one suite, nothing to match
+        what = "init states, seeds" + (" and start states" if check["start_states_checked"] else "")
+        lines.append(
+            f"All arms{per_suite} ran the identical {check['episodes']} episodes (same {what})."
+        )
     lines += [f"**WARNING: {w}**" for w in result.get("warnings", [])]
     if result.get("arm_info"):
         lines += ["", "## Arms", ""]
         lines += [
-            "| arm | trace | trace frame | language | instruction at eval | planner | step "
-            "| samples per task |",
-            "| --- | --- | --- | --- | --- | --- | ---: | ---: |",
+            "| arm | evaluated on | trained on | trace | trace frame | language | instruction at eval "
+            "| planner | step | samples per task |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | ---: | ---: |",
         ]
         for label in labels:
             a = result["arm_info"][label]
             options = a.get("trace_options") or {}
             budget = (a.get("training") or {}).get("samples_per_task")
             lines.append(
-                f"| {label} | {a.get('trace_mode') or '-'} | "
+                f"| {label} | {a.get('suite') or '-'} | {a.get('trained_on') or '-'} "
+                f"| {a.get('trace_mode') or '-'} | "
                 f"{options.get('trace_frame') or '-' if a.get('trace_mode') != 'none' else '-'} | "
                 f"{a.get('language') or '-'} | {'yes' if a['instruction'] else 'no'} | "
                 f"{a.get('planner') or '-'} | {a.get('step') if a.get('step') is not None else '-'} | "
@@ -450,11 +496,14 @@ def save_figure(fig, path: str | os.PathLike) -> None:
 
 
 def write_comparison(
-    paths: list[str | os.PathLike], out_dir: str | os.PathLike, labels: list[str] | None = None
+    paths: list[str | os.PathLike],
+    out_dir: str | os.PathLike,
+    labels: list[str] | None = None,
+    allow_suites: bool = False,
 ) -> dict[str, Any]:
     """compare.json, compare.md and compare.png in `out_dir`."""
     out_dir = Path(out_dir)
-    result = compare_runs(paths, labels)
+    result = compare_runs(paths, labels, allow_suites)
     atomic_write_json(out_dir / "compare.json", result)
     atomic_write(out_dir / "compare.md", markdown(result))
     bar_chart(result, out_dir / "compare.png")

@@ -117,6 +117,9 @@ class RunInfo:
     # The weights evaluated: the step the checkpoint path resolved to and a hash of the weights, so
     # a resumed run never mixes episodes of two models behind the same path.
     weights: dict[str, Any] | None = None
+    # The suite the policy was trained on and, when it is not the evaluated one, which trained
+    # task each evaluated task stands for: {"suite", "tasks": {evaluated id: trained id}}.
+    trained_on: dict[str, Any] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -137,7 +140,8 @@ def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
     def comparable(r: dict[str, Any]) -> dict[str, Any]:
         settings = {k: v for k, v in r["settings"].items() if k not in _RESUME_FREE}
         settings.setdefault("instruction", True)  # runs from before the setting existed
-        return {**r, "settings": settings, "extra": {}, "label": None}
+        # trained_on follows from the weights (compared above); runs from before it lack it.
+        return {**r, "settings": settings, "extra": {}, "label": None, "trained_on": None}
 
     a, b = comparable(old), comparable(json.loads(json.dumps(run)))
     if a.get("weights") != b.get("weights"):
@@ -183,8 +187,10 @@ def evaluate(
     checkpoint: str | None = None,
     label: str | None = None,
     progress: bool = True,
+    trained_on: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Evaluate `policy` (with `planner` traces if the policy reads traces); returns the summary.
+    `trained_on` ({"suite", "tasks"}, see `RunInfo`) is recorded in run.json and results.md.
 
     One evaluation at a time writes into `out_dir` (an OS lock; a second one is refused).
     """
@@ -193,7 +199,9 @@ def evaluate(
     check_request(policy, settings, tasks)  # before any env is built or any file written
     out_dir.mkdir(parents=True, exist_ok=True)
     with exclusive_lock(out_dir):
-        return _evaluate(policy, planner, settings, out_dir, tasks, checkpoint, label, progress)
+        return _evaluate(
+            policy, planner, settings, out_dir, tasks, checkpoint, label, progress, trained_on
+        )
 
 
 def check_request(policy, settings: EvalSettings, tasks: list[int]) -> None:
@@ -240,7 +248,7 @@ def weights_identity(policy, checkpoint: str | None) -> dict[str, Any] | None:
     return {"step": step, "sha256": h.hexdigest()}
 
 
-def _evaluate(policy, planner, settings, out_dir, tasks, checkpoint, label, progress):
+def _evaluate(policy, planner, settings, out_dir, tasks, checkpoint, label, progress, trained_on):
     meta = policy_meta(policy)
     if meta.uses_trace and planner is None:
         raise ValueError(
@@ -264,6 +272,7 @@ def _evaluate(policy, planner, settings, out_dir, tasks, checkpoint, label, prog
         checkpoint=checkpoint,
         label=label,
         weights=weights_identity(policy, checkpoint),
+        trained_on=trained_on,
     ).to_dict()
     _check_resume(out_dir, run)
     log = EpisodeLog(out_dir / "episodes.jsonl")

@@ -62,6 +62,7 @@ def markdown_table(summary: dict[str, Any]) -> str:
         f"episode limit: {run['settings']['limit']}, seed: {run['settings']['seed']}, "
         f"re-query every: {run['settings']['requery_every'] or 'never'}",
         "",
+        *_suites_line(run),
         "Goal conditions %: per episode, the largest share of the task's BDDL goal conditions that "
         "held at once (checked at every chunk end), averaged over episodes.",
         "",
@@ -91,6 +92,21 @@ def markdown_table(summary: dict[str, Any]) -> str:
     if warnings:
         lines += ["", *[f"**WARNING: {w}**" for w in warnings]]
     return "\n".join(lines) + "\n"
+
+
+def _suites_line(run: dict[str, Any]) -> list[str]:
+    """`trained on X, evaluated on Y` (with the task correspondence when they differ)."""
+    trained = run.get("trained_on") or {}
+    if not trained.get("suite"):
+        return []
+    line = f"trained on: `{trained['suite']}`, evaluated on: `{run['settings']['suite']}`"
+    pairs = trained.get("tasks") or {}
+    if pairs:
+        line += " (evaluated task <- trained task: " + ", ".join(
+            f"{k} <- {v}" for k, v in pairs.items()
+        )
+        line += ")"
+    return [line, ""]
 
 
 def _failures(row: dict[str, Any]) -> str:
