@@ -4,7 +4,7 @@
 # to what the checkpoint recorded where they say `auto` (resolution, render profile, trace schedule).
 defaults:
   - eval_schema
-  - suite: libero_goal     # configs/suite/*.yaml (its name is used: tasks=, max_episode_steps= are eval keys)
+  - suite: libero_goal     # any suite name (configs/suite/*.yaml or registered; only its name is used)
   - planner: null          # a configs/planner/*.yaml (oracle, learned, embodied_r1); null = no trace
   - _self_
 
@@ -22,7 +22,7 @@ hydra:
         python eval.py checkpoint=RUN_TRACE planner=oracle tasks=[0,8] episodes_per_task=10
         python eval.py checkpoint=RUN_TRACE planner=oracle mode=sweep
 
-      groups: suite=<configs/suite/*.yaml>   planner=<configs/planner/*.yaml> (oracle, learned, embodied_r1)
+      groups: suite=<any LIBERO suite, e.g. libero_goal_swap>   planner=<configs/planner/*.yaml> (oracle, learned, embodied_r1)
       keys: checkpoint (required), out_dir, label, tasks (a list), episodes_per_task, first_init_state,
         num_envs, max_episode_steps, seed, requery_every, on_planner_failure, instruction, trace_guidance,
         planner_cache,

@@ -70,7 +70,7 @@ def cross_suite_tasks(
     return back
 
 
-def trained_on(ckpt_env: dict[str, Any], settings: EvalSettings) -> dict[str, Any] | None:
+def trained_on_record(ckpt_env: dict[str, Any], settings: EvalSettings) -> dict[str, Any] | None:
     """What run.json records of the training suite (None when the checkpoint does not say)."""
     trained = ckpt_env.get("suite")
     if not trained:
@@ -167,6 +167,7 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
                 seed=cfg.sweep.seed,
                 checkpoint=checkpoint,
                 progress=cfg.progress,
+                trained_on=trained_on_record(ckpt_env, settings),
             )
             print(Path(out_dir, "sweep.md").read_text())
             return result
@@ -178,7 +179,7 @@ def run_from_config(cfg: dict[str, Any]) -> dict[str, Any]:
             checkpoint=checkpoint,
             label=label,
             progress=cfg.progress,
-            trained_on=trained_on(ckpt_env, settings),
+            trained_on=trained_on_record(ckpt_env, settings),
         )
         print(Path(out_dir, "results.md").read_text())
         print(f"results: {out_dir}/summary.json")

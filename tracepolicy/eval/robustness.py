@@ -154,6 +154,7 @@ def run_sweep(
     seed: int = 0,
     checkpoint: str | None = None,
     progress: bool = True,
+    trained_on: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """One evaluation per level (each resumable in its own folder), then sweep.json/.md/.png.
     A level list left None is the command line's default (`SweepConfig`)."""
@@ -176,6 +177,7 @@ def run_sweep(
             checkpoint=checkpoint,
             label=level_name(level),
             progress=progress,
+            trained_on=trained_on,
         )
         errors = [e["trace_error_px"] for e in _episodes(folder) if e["trace_error_px"] is not None]
         for suite, s in summary["suites"].items():
