@@ -12,7 +12,6 @@
 set -euo pipefail
 export STEPS=${STEPS:-1000} BATCH=${BATCH:-64} EPISODES=${EPISODES:-10}
 export TRACE_ARM=${TRACE_ARM:-trace=tokens_gripper suite.requery_every=null}
-# The short-budget training settings (docs/RESULTS.md, "Main job"): a short warmup, and the denoiser
-# predicting the action chunk itself, whose samples are smooth long before an epsilon model's are.
-export BOTH_ARMS=${BOTH_ARMS-policy.language=none optim.warmup_steps=100 policy.prediction_type=sample}
+# No instruction to either policy, and a warmup to fit 1000 steps (the cpu preset's 500 is for its 8000).
+export BOTH_ARMS=${BOTH_ARMS-policy.language=none optim.warmup_steps=100}
 exec bash "$(dirname "$0")/experiment.sh" "$@"

@@ -13,6 +13,9 @@ policy:
   spatial_softmax_keypoints: 32
   encoder_feature_dim: 64
   condition_dim: 64
+  # Predict the action chunk, not the noise: at CPU budgets (1-8k steps) an epsilon model's DDIM samples are
+  # still jittery (docs/RESULTS.md, "Short budgets: sample prediction"); the paper preset keeps epsilon.
+  prediction_type: sample
 data:
   render_resolution: 64   # render the demos at the policy resolution: 4x cheaper, fits in RAM
 batch_size: 64
