@@ -16,6 +16,7 @@ from tracepolicy.envs.libero import (
     episode_limit,
     get_task,
     n_tasks,
+    position_shift,
     task_names,
 )
 
@@ -40,6 +41,13 @@ def test_registered_and_folder_suites_are_known_with_their_base_limits():
     assert episode_limit("libero_goal_swap") == 300
     assert episode_limit("libero_object_temp_x0.3") == 280
     assert episode_limit("libero_10_with_mug") == 520 and episode_limit("libero_100") == 600
+
+
+def test_graded_suite_names_give_the_shift_axis_and_size():
+    assert position_shift("libero_object_temp_x0.3") == ("libero_object", "x", 0.3)
+    assert position_shift("libero_object_temp_y0.5") == ("libero_object", "y", 0.5)
+    assert position_shift("libero_object") == ("libero_object", None, 0.0)
+    assert position_shift("libero_goal_swap") == ("libero_goal_swap", None, 0.0)
 
 
 def test_a_position_shift_folder_holds_its_base_suites_tasks_in_order():

@@ -8,14 +8,7 @@ from PIL import Image
 from test_eval_compare import _write_run
 
 from tracepolicy.eval.cli import main
-from tracepolicy.eval.curve import generalisation_curve, perturbation
-
-
-def test_suite_names_give_the_perturbation_size():
-    assert perturbation("libero_object_temp_x0.3") == ("libero_object", "x", 0.3)
-    assert perturbation("libero_object_temp_y0.5") == ("libero_object", "y", 0.5)
-    assert perturbation("libero_object") == ("libero_object", None, 0.0)
-    assert perturbation("libero_goal_swap") == ("libero_goal_swap", None, 0.0)
+from tracepolicy.eval.curve import generalisation_curve
 
 
 def _series(tmp_path, label, wins_by_suite):

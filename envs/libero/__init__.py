@@ -23,6 +23,7 @@ from tracepolicy.envs.libero.suites import (  # noqa: E402
     episode_limit,
     get_task,
     n_tasks,
+    position_shift,
     task_names,
 )
 
@@ -56,6 +57,7 @@ __all__ = [  # suites.py's names, then the lazy ones
     "episode_limit",
     "get_task",
     "n_tasks",
+    "position_shift",
     "task_names",
     *(name for names in _LAZY.values() for name in names),
 ]

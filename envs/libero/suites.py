@@ -13,6 +13,7 @@ import contextlib
 import functools
 import io
 import os
+import re
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -94,6 +95,19 @@ def base_suite(suite: str) -> str | None:
     standard suite, None when its name starts with none of them (e.g. `libero_study_table`)."""
     matches = [s for s in SUITES if suite == s or suite.startswith(s + "_")]
     return max(matches, key=len) if matches else None
+
+
+# LIBERO-PRO's graded position shifts carry their size in the name: `libero_object_temp_x0.3`.
+_POSITION_SHIFT = re.compile(r"^(?P<base>.+)_temp_(?P<axis>[xy])(?P<size>\d+(?:\.\d+)?)$")
+
+
+def position_shift(suite: str) -> tuple[str, str | None, float]:
+    """(suite shifted, axis or None, size) of a suite name: `libero_object_temp_x0.3` ->
+    (`libero_object`, x, 0.3); any other suite is itself unshifted (axis None, size 0)."""
+    m = _POSITION_SHIFT.match(suite)
+    if m is None:
+        return suite, None, 0.0
+    return m["base"], m["axis"], float(m["size"])
 
 
 def episode_limit(suite: str) -> int:

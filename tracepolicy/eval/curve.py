@@ -11,24 +11,14 @@ label, and writes `curve.json`, `curve.md` and `curve.png` (Wilson 95% bands).
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 from typing import Any
 
+from tracepolicy.envs.libero.suites import position_shift
 from tracepolicy.io import atomic_write, atomic_write_json
 
 from .compare import load_run, save_figure
 from .stats import rate_summary
-
-_GRADED = re.compile(r"^(?P<base>.+)_temp_(?P<axis>[xy])(?P<size>\d+(?:\.\d+)?)$")
-
-
-def perturbation(suite: str) -> tuple[str, str | None, float]:
-    """(base suite, axis or None, size) of a suite name: `libero_object_temp_x0.3` -> x, 0.3."""
-    m = _GRADED.match(suite)
-    if m is None:
-        return suite, None, 0.0
-    return m["base"], m["axis"], float(m["size"])
 
 
 def generalisation_curve(
@@ -44,7 +34,7 @@ def generalisation_curve(
         suites = list(run["summary"]["suites"])
         if len(suites) != 1:
             raise ValueError(f"{run['path']}: a curve point is one suite's run, found {suites}")
-        base, axis, size = perturbation(suites[0])
+        base, axis, size = position_shift(suites[0])
         bases.add(base)
         if axis is not None:
             axes.add(axis)
