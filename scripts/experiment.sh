@@ -8,6 +8,8 @@
 #      with LAYOUTS=sampled, from fresh layouts of the task's own placement sampler instead (layout seeds
 #      DEMO_SEEDS, a count n for 0..n-1 or a list), none of which coincides with an official init state.
 #      Either way the demo files are checked against the evaluation's init states before training.
+#      EXTRA_SUITES (space-separated, e.g. "libero_goal_swap"): the same tasks' demos from these suites'
+#      layouts too, made and checked alike (train.py data.extra_suites).
 #   2. ground-truth trace labels (sidecar files)
 #   3. DP (trace=none) and DP+trace ($TRACE_ARM, default trace=tokens): same data, seed and budget; trained
 #      side by side with one thread each (on 2 cores this beats running them one after the other with two
@@ -41,13 +43,14 @@ FIRST_EVAL_INIT=${FIRST_EVAL_INIT:-0}
 PLANNER_STEPS=${PLANNER_STEPS:-1000}
 NUM_ENVS=${NUM_ENVS:-2}
 OUT=${OUT:-runs/main}
+EXTRA_SUITES=${EXTRA_SUITES:-}
 case "$LAYOUTS" in
-official) DATA_DIR=${TRACEPOLICY_CACHE:-$HOME/.cache/tracepolicy}/datasets/$SUITE
-    STARTS="init_states=$DEMO_INITS" ;;
-sampled) DATA_DIR=${TRACEPOLICY_CACHE:-$HOME/.cache/tracepolicy}/datasets/$SUITE-sampled
-    STARTS="layout_seeds=$DEMO_SEEDS" ;;
+official) SUFFIX=""; STARTS="init_states=$DEMO_INITS" ;;
+sampled) SUFFIX="-sampled"; STARTS="layout_seeds=$DEMO_SEEDS" ;;
 *) echo "experiment: LAYOUTS=$LAYOUTS; expected official or sampled" >&2; exit 2 ;;
 esac
+DATASETS=${TRACEPOLICY_CACHE:-$HOME/.cache/tracepolicy}/datasets
+DATA_DIR=$DATASETS/$SUITE$SUFFIX
 mkdir -p "$OUT"
 
 # Evaluation init states must not be demo init states (a demo's scene would be a training example).
@@ -61,14 +64,19 @@ if both:
 EOF
 fi
 
-DATA="suite=$SUITE suite.tasks=$TASKS data.demos_per_task=$DEMOS data.render_resolution=64 data.render_profile=fast data.layouts=$LAYOUTS"
+EXTRA="[$(echo $EXTRA_SUITES | tr ' ' ',')]"
+DATA="suite=$SUITE suite.tasks=$TASKS data.demos_per_task=$DEMOS data.render_resolution=64 data.render_profile=fast data.layouts=$LAYOUTS data.extra_suites=$EXTRA"
 TRAIN="$DATA preset=cpu steps=$STEPS batch_size=$BATCH save_every=200 log_every=50 resume=true num_threads=1 $BOTH_ARMS"
 EVAL="suite=$SUITE tasks=$TASKS episodes_per_task=$EPISODES first_init_state=$FIRST_EVAL_INIT num_envs=$NUM_ENVS videos_per_task=1"
 
-$PY -m tracepolicy.data generate suite="$SUITE" "tasks=$TASKS" demos_per_task="$DEMOS" \
+for S in $SUITE $EXTRA_SUITES; do
+# The tasks of $S that stand for $TASKS of $SUITE (the same ids for the suite itself).
+STASKS=$($PY -c "import json, sys; from tracepolicy.envs.libero import counterpart_tasks as c
+print(json.dumps(list(c(sys.argv[1], json.loads(sys.argv[2]), sys.argv[3]).values()), separators=(",", ":")))" "$SUITE" "$TASKS" "$S")
+$PY -m tracepolicy.data generate suite="$S" "tasks=$STASKS" demos_per_task="$DEMOS" \
     layouts="$LAYOUTS" "$STARTS" resolution=64 render_profile=fast workers=2
 # What the files hold, not only what was asked: a file made earlier from other starts is refused too.
-$PY - "$DATA_DIR" "$SUITE" "$TASKS" "$FIRST_EVAL_INIT" "$EPISODES" <<'EOF'
+$PY - "$DATASETS/$S$SUFFIX" "$S" "$STASKS" "$FIRST_EVAL_INIT" "$EPISODES" <<'EOF'
 import json, sys
 from pathlib import Path
 from tracepolicy.data.generate import held_out_violations
@@ -81,7 +89,8 @@ if bad:
     sys.exit(f"experiment: demos start at the evaluation init states {first}..{first + n - 1}: "
              f"{bad[:5]} (delete those files to make them again)")
 EOF
-$PY -m tracepolicy.data label path="$DATA_DIR"
+$PY -m tracepolicy.data label path="$DATASETS/$S$SUFFIX"
+done
 
 # Both arms at once, one thread each; a failure of either stops the script.
 $PY train.py $TRAIN trace=none output_dir="$OUT/train_dp" > "$OUT/train_dp.log" 2>&1 &

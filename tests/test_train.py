@@ -450,3 +450,36 @@ def test_a_run_records_the_layouts_it_trained_on_and_refuses_the_other_kind(tmp_
     assert layouts == {f.name: {"init_states": [], "layout_seeds": [10, 11]} for f in files}
     with pytest.raises(ConfigError, match="data.layouts='fresh'"):
         check_config(_compose("data.layouts=fresh"))
+
+
+def test_extra_suites_add_the_same_tasks_demos_from_their_layouts(tmp_path, monkeypatch):
+    """data.extra_suites trains on the counterparts of the configured tasks in other suites' layouts:
+    both folders' files are read (they share file names) and the run records each and the suites."""
+    from tracepolicy.errors import ConfigError
+
+    monkeypatch.setenv("TRACEPOLICY_CACHE", str(tmp_path / "cache"))
+    datasets = tmp_path / "cache" / "datasets"
+    (goal,) = write_tiny_suite(datasets / "libero_goal", tasks=(8,), lengths=(20, 27))
+    (swap,) = write_tiny_suite(
+        datasets / "libero_goal_swap", suite="libero_goal_swap", tasks=(8,), lengths=(22, 25)
+    )
+    assert goal.name == swap.name
+    base = ("preset=smoke", "suite.tasks=[8]", "data.generate=false", "progress=false", "steps=1")
+    train(_compose(*base), tmp_path / "goal_only")
+    train(_compose(*base, "data.extra_suites=[libero_goal_swap]"), tmp_path / "both")
+    alone = load_policy_config(tmp_path / "goal_only")["env"]
+    env = load_policy_config(tmp_path / "both")["env"]
+    assert alone["num_demos"] == 2 and alone["extra_suites"] == []
+    assert env["num_demos"] == 4 and env["extra_suites"] == ["libero_goal_swap"]
+    assert sorted(env["layouts"]) == [f"libero_goal/{goal.name}", f"libero_goal_swap/{swap.name}"]
+    assert env["suite"] == "libero_goal" and env["tasks"] == [8]
+    # libero_goal_task changes every goal: its task 8 is no counterpart of libero_goal's
+    with pytest.raises(ConfigError, match=r"data.extra_suites: task 8 of libero_goal"):
+        train(_compose(*base, "data.extra_suites=[libero_goal_task]"), tmp_path / "refused")
+    with pytest.raises(ConfigError, match=r"data.extra_suites=\['libero_goal'\]"):
+        check_config(_compose(*base, "data.extra_suites=[libero_goal]"))
+    with pytest.raises(ConfigError, match=r"data.extra_suites=\['libero_goal_swap'\]"):
+        check_config(
+            _compose(*base, f"data.root={tmp_path}", "data.extra_suites=[libero_goal_swap]")
+        )
+    assert not (tmp_path / "refused").exists()

@@ -55,6 +55,9 @@ class DataConfig:
     # official: demos from the official init states (datasets/<suite>); sampled: from fresh layouts of
     # the env's placement sampler (datasets/<suite>-sampled), none of them an official init state
     layouts: str = "official"
+    # More suites whose counterparts of the trained tasks give demos too (same data.* settings), e.g.
+    # [libero_goal_swap] beside suite=libero_goal: the same tasks in other layouts.
+    extra_suites: list[str] = field(default_factory=list)
     generate_workers: int = 1  # simulator processes for generation
     # LeRobot source: repo id, local root, and the trace sidecar keyed by episode and frame.
     lerobot_repo_id: str = "lerobot/libero"
@@ -171,6 +174,19 @@ def check_config(cfg: DictConfig) -> None:
         fail("data.source", cfg.data.source, f"one of {DATA_SOURCES}")
     if cfg.data.layouts not in LAYOUT_KINDS:
         fail("data.layouts", cfg.data.layouts, f"one of {LAYOUT_KINDS}")
+    for extra in cfg.data.extra_suites:
+        if extra not in available_suites() or extra == cfg.suite.name:
+            fail(
+                "data.extra_suites",
+                list(cfg.data.extra_suites),
+                f"suites other than {cfg.suite.name!r}",
+            )
+    if cfg.data.extra_suites and (cfg.data.root or cfg.data.source != "hdf5"):
+        fail(
+            "data.extra_suites",
+            list(cfg.data.extra_suites),
+            "[] with data.root or data.source=lerobot (one folder or set holds one suite's files)",
+        )
     if cfg.wandb.mode not in WANDB_MODES:
         fail("wandb.mode", cfg.wandb.mode, f"one of {WANDB_MODES}")
     if not 0.0 <= cfg.val_fraction < 1.0:

@@ -132,6 +132,13 @@ class DemoDataset:
         self._load(max_demos_per_file, require_traces, progress)
 
     # -- loading ---------------------------------------------------------------------------------
+    def _file_key(self, path: Path) -> str:
+        """A file's name in the records: its name, or folder/name where files come from several
+        folders (suites share task file names, e.g. libero_goal and libero_goal_swap)."""
+        if len({f.parent for f in self.files}) == 1:
+            return path.name
+        return f"{path.parent.name}/{path.name}"
+
     def _plan(self, max_demos: int | None) -> list[tuple[Path, list[str], list[int]]]:
         plan = []
         for path in self.files:
@@ -155,7 +162,7 @@ class DemoDataset:
                         "render_profile": reader.render_profile,
                         "layouts": {},
                     }
-                self.source_info["layouts"][path.name] = start_layouts(reader, keys)
+                self.source_info["layouts"][self._file_key(path)] = start_layouts(reader, keys)
                 plan.append((path, keys, [reader.demo_length(k) for k in keys]))
         return plan
 

@@ -41,19 +41,37 @@ def suite_scene_projections(cfg: DictConfig, camera: str) -> dict[str, list]:
     from tracepolicy.envs.libero.suites import get_task
 
     out = {}
-    for t in suite_tasks(cfg):
-        out[get_task(cfg.suite.name, t).language] = scene_projection(
-            cfg.suite.name, t, camera
-        ).tolist()
+    for suite, t in training_tasks(cfg):
+        out.setdefault(get_task(suite, t).language, scene_projection(suite, t, camera).tolist())
+    return out
+
+
+def training_tasks(cfg: DictConfig) -> list[tuple[str, int]]:
+    """(suite, task id) of every task whose demos are trained on: the configured suite's tasks, then
+    their counterparts (same instruction, or same task name and BDDL goal) in each of
+    `data.extra_suites`, e.g. libero_goal's tasks in libero_goal_swap's layouts."""
+    from tracepolicy.envs.libero.suites import counterpart_tasks
+
+    tasks = suite_tasks(cfg)
+    out = [(cfg.suite.name, t) for t in tasks]
+    for extra in cfg.data.get("extra_suites") or []:
+        try:
+            pairs = counterpart_tasks(cfg.suite.name, tasks, extra)
+        except ConfigError as exc:
+            raise ConfigError(f"data.extra_suites: {exc}") from None
+        out += [(extra, pairs[t]) for t in tasks]
     return out
 
 
 def demo_files(cfg: DictConfig) -> list[Path]:
-    """The upstream file name of each configured task, under data.root (default: the cache)."""
+    """The upstream file name of each training task (`training_tasks`), under data.root (default:
+    the cache's folder of the task's suite)."""
     from tracepolicy.envs.libero.suites import get_task
 
-    root = Path(cfg.data.root) if cfg.data.root else dataset_dir(cfg.suite.name, cfg.data.layouts)
-    return [root / f"{get_task(cfg.suite.name, t).name}_demo.hdf5" for t in suite_tasks(cfg)]
+    def root(suite: str) -> Path:
+        return Path(cfg.data.root) if cfg.data.root else dataset_dir(suite, cfg.data.layouts)
+
+    return [root(s) / f"{get_task(s, t).name}_demo.hdf5" for s, t in training_tasks(cfg)]
 
 
 def _mismatch(cfg: DictConfig, path: Path, demos: int | None = None) -> str | None:
@@ -84,8 +102,30 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
     does not match is regenerated or extended; one in a user's folder (data.root) is refused, so a
     run always trains on what its config.json records.
     """
-    files = demo_files(cfg)
-    tasks = suite_tasks(cfg)
+    pairs = training_tasks(cfg)
+    every = demo_files(cfg)
+    files: list[Path] = []
+    for suite in dict.fromkeys(s for s, _ in pairs):
+        mine = [i for i, (s, _) in enumerate(pairs) if s == suite]
+        files += _ensure_suite_files(
+            cfg, suite, [pairs[i][1] for i in mine], [every[i] for i in mine]
+        )
+    if need_traces and cfg.data.generate:
+        from tracepolicy.data import labels, sidecar
+
+        # label_file skips an up-to-date sidecar and relabels a stale one (another requery_every).
+        k = requery_every(cfg) or sidecar.DEFAULT_REQUERY_EVERY
+        for f in files:
+            if not sidecar.is_current(f, requery_every=k):
+                print(f"labelling traces of {f} ...")
+                labels.label_file(f, requery_every=k, progress=cfg.progress)
+    return files
+
+
+def _ensure_suite_files(
+    cfg: DictConfig, suite: str, tasks: list[int], files: list[Path]
+) -> list[Path]:
+    """`ensure_demo_files` for the files of one suite's tasks."""
     own_cache = not cfg.data.root
     stale = {t: _mismatch(cfg, f) for t, f in zip(tasks, files, strict=True) if f.is_file()}
     stale = {t: why for t, why in stale.items() if why}
@@ -110,7 +150,7 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
     if todo:
         if not cfg.data.generate:
             raise MissingFileError(
-                f"demo files missing for {cfg.suite.name} tasks {missing}: "
+                f"demo files missing for {suite} tasks {missing}: "
                 f"{[str(files[tasks.index(t)]) for t in missing][:3]}... (data.generate=true makes them "
                 "in the simulator; or point data.root at a folder with the upstream files)"
             )
@@ -118,9 +158,9 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
 
         for t, why in stale.items():
             print(f"regenerating task {t}: {why}")
-        print(f"generating {cfg.data.demos_per_task} demos for {cfg.suite.name} tasks {todo} ...")
+        print(f"generating {cfg.data.demos_per_task} demos for {suite} tasks {todo} ...")
         ensure_dataset(
-            cfg.suite.name,
+            suite,
             tasks=todo,
             demos_per_task=cfg.data.demos_per_task,
             resolution=cfg.data.render_resolution,
@@ -135,17 +175,8 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
         )
         absent = [t for t, f in zip(tasks, files, strict=True) if not f.is_file()]
         if absent:
-            print(f"warning: no demos for {cfg.suite.name} tasks {absent}: training without them")
+            print(f"warning: no demos for {suite} tasks {absent}: training without them")
             files = [f for f in files if f.is_file()]
-    if need_traces and cfg.data.generate:
-        from tracepolicy.data import labels, sidecar
-
-        # label_file skips an up-to-date sidecar and relabels a stale one (another requery_every).
-        k = requery_every(cfg) or sidecar.DEFAULT_REQUERY_EVERY
-        for f in files:
-            if not sidecar.is_current(f, requery_every=k):
-                print(f"labelling traces of {f} ...")
-                labels.label_file(f, requery_every=k, progress=cfg.progress)
     return files
 
 
@@ -202,6 +233,7 @@ def env_metadata(cfg: DictConfig, dataset) -> dict[str, Any]:
         "trace_schedule": {"requery_every": k, "label": trace_key(k)},
         "trace_mode": cfg.trace.mode,
         "data_source": cfg.data.source,
+        "extra_suites": list(cfg.data.get("extra_suites") or []),
         "num_demos": getattr(dataset, "num_episodes", None),
         # {file: {"init_states": [...], "layout_seeds": [...]}}: the scenes it trained on
         "layouts": info.get("layouts"),
