@@ -63,15 +63,17 @@ def training_tasks(cfg: DictConfig) -> list[tuple[str, int]]:
     return out
 
 
-def demo_files(cfg: DictConfig) -> list[Path]:
-    """The upstream file name of each training task (`training_tasks`), under data.root (default:
-    the cache's folder of the task's suite)."""
+def _demo_file(cfg: DictConfig, suite: str, task_id: int) -> Path:
+    """A task's upstream file name under data.root (default: the cache's folder of its suite)."""
     from tracepolicy.envs.libero.suites import get_task
 
-    def root(suite: str) -> Path:
-        return Path(cfg.data.root) if cfg.data.root else dataset_dir(suite, cfg.data.layouts)
+    root = Path(cfg.data.root) if cfg.data.root else dataset_dir(suite, cfg.data.layouts)
+    return root / f"{get_task(suite, task_id).name}_demo.hdf5"
 
-    return [root(s) / f"{get_task(s, t).name}_demo.hdf5" for s, t in training_tasks(cfg)]
+
+def demo_files(cfg: DictConfig) -> list[Path]:
+    """The demo file of each training task (`training_tasks`)."""
+    return [_demo_file(cfg, s, t) for s, t in training_tasks(cfg)]
 
 
 def _mismatch(cfg: DictConfig, path: Path, demos: int | None = None) -> str | None:
@@ -102,14 +104,12 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
     does not match is regenerated or extended; one in a user's folder (data.root) is refused, so a
     run always trains on what its config.json records.
     """
-    pairs = training_tasks(cfg)
-    every = demo_files(cfg)
+    by_suite: dict[str, list[int]] = {}
+    for suite, t in training_tasks(cfg):
+        by_suite.setdefault(suite, []).append(t)
     files: list[Path] = []
-    for suite in dict.fromkeys(s for s, _ in pairs):
-        mine = [i for i, (s, _) in enumerate(pairs) if s == suite]
-        files += _ensure_suite_files(
-            cfg, suite, [pairs[i][1] for i in mine], [every[i] for i in mine]
-        )
+    for suite, tasks in by_suite.items():
+        files += _ensure_suite_files(cfg, suite, tasks, [_demo_file(cfg, suite, t) for t in tasks])
     if need_traces and cfg.data.generate:
         from tracepolicy.data import labels, sidecar
 
