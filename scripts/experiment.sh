@@ -16,10 +16,12 @@
 #      threads each). E.g. TRACE_ARM='trace=tokens policy.language_dropout=0.5' makes the trace carry the task;
 #      BOTH_ARMS (train.py overrides given to both arms), e.g. BOTH_ARMS='policy.language=none': no instruction
 #      in either arm, so the trace is the DP+trace arm's only task signal.
-#   4. the learned planner (image + instruction -> 8 points) on the same demos' trace labels
+#   4. the learned planner (image + instruction -> 8 points) on the same demos' trace labels (extra suites'
+#      included)
 #   5. closed loop on the same init states and seeds: DP; DP+trace with the oracle planner; DP+trace with
 #      the learned planner
 #   6. the comparison (markdown, JSON, bar chart) in $OUT/compare
+# DRY_RUN=1 prints the commands of steps 1-6 instead of running them; the checks on the inputs still run.
 #
 # scripts/main.sh runs this with its short defaults; docs/RESULTS.md lists the sizes that were run.
 set -euo pipefail
@@ -27,6 +29,8 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl} WANDB_MODE=${WANDB_MODE:-offline} HF_HUB_OFFLINE=1
 PY=.venv/bin/python
+# Run a step's command, or print it under DRY_RUN.
+run() { if [ -n "${DRY_RUN:-}" ]; then echo "+ $*"; else "$@"; fi; }
 
 SUITE=${SUITE:-libero_goal}
 TASKS=${TASKS:-[1,8]}
@@ -69,11 +73,12 @@ DATA="suite=$SUITE suite.tasks=$TASKS data.demos_per_task=$DEMOS data.render_res
 TRAIN="$DATA preset=cpu steps=$STEPS batch_size=$BATCH save_every=200 log_every=50 resume=true num_threads=1 $BOTH_ARMS"
 EVAL="suite=$SUITE tasks=$TASKS episodes_per_task=$EPISODES first_init_state=$FIRST_EVAL_INIT num_envs=$NUM_ENVS videos_per_task=1"
 
+PLANNER_DATA=()
 for S in $SUITE $EXTRA_SUITES; do
 # The tasks of $S that stand for $TASKS of $SUITE (the same ids for the suite itself).
 STASKS=$($PY -c "import json, sys; from tracepolicy.envs.libero import counterpart_tasks as c
-print(json.dumps(list(c(sys.argv[1], json.loads(sys.argv[2]), sys.argv[3]).values()), separators=(",", ":")))" "$SUITE" "$TASKS" "$S")
-$PY -m tracepolicy.data generate suite="$S" "tasks=$STASKS" demos_per_task="$DEMOS" \
+print(json.dumps(list(c(sys.argv[1], json.loads(sys.argv[2]), sys.argv[3]).values()), separators=(',', ':')))" "$SUITE" "$TASKS" "$S")
+run $PY -m tracepolicy.data generate suite="$S" "tasks=$STASKS" demos_per_task="$DEMOS" \
     layouts="$LAYOUTS" "$STARTS" resolution=64 render_profile=fast workers=2
 # What the files hold, not only what was asked: a file made earlier from other starts is refused too.
 $PY - "$DATASETS/$S$SUFFIX" "$S" "$STASKS" "$FIRST_EVAL_INIT" "$EPISODES" <<'EOF'
@@ -89,10 +94,15 @@ if bad:
     sys.exit(f"experiment: demos start at the evaluation init states {first}..{first + n - 1}: "
              f"{bad[:5]} (delete those files to make them again)")
 EOF
-$PY -m tracepolicy.data label path="$DATASETS/$S$SUFFIX"
+run $PY -m tracepolicy.data label path="$DATASETS/$S$SUFFIX"
+PLANNER_DATA+=("$DATASETS/$S$SUFFIX")
 done
 
 # Both arms at once, one thread each; a failure of either stops the script.
+if [ -n "${DRY_RUN:-}" ]; then
+run $PY train.py $TRAIN trace=none output_dir="$OUT/train_dp"
+run $PY train.py $TRAIN $TRACE_ARM output_dir="$OUT/train_dp_trace"
+else
 $PY train.py $TRAIN trace=none output_dir="$OUT/train_dp" > "$OUT/train_dp.log" 2>&1 &
 dp=$!
 $PY train.py $TRAIN $TRACE_ARM output_dir="$OUT/train_dp_trace" > "$OUT/train_dp_trace.log" 2>&1 &
@@ -100,15 +110,16 @@ dpt=$!
 echo "training DP and DP+trace ($STEPS steps each); progress: tail -f $OUT/train_dp*.log"
 wait $dp || { echo "DP training failed: $OUT/train_dp.log" >&2; tail -20 "$OUT/train_dp.log" >&2; exit 1; }
 wait $dpt || { echo "DP+trace training failed: $OUT/train_dp_trace.log" >&2; tail -20 "$OUT/train_dp_trace.log" >&2; exit 1; }
+fi
 
-$PY -m tracepolicy.planners.learned train --data "$DATA_DIR" --out "$OUT/planner" --steps "$PLANNER_STEPS" --threads 2
+run $PY -m tracepolicy.planners.learned train --data "${PLANNER_DATA[@]}" --out "$OUT/planner" --steps "$PLANNER_STEPS" --threads 2
 # One evaluation folder per training length: a rerun with a larger STEPS evaluates the new weights in
 # new folders (eval.py refuses to add episodes of other weights to a folder).
 EV="$OUT/eval_${STEPS}steps"
-$PY eval.py checkpoint="$OUT/train_dp" $EVAL label=DP out_dir="${EV}_dp"
-$PY eval.py checkpoint="$OUT/train_dp_trace" planner=oracle $EVAL label=DP+oracle out_dir="${EV}_dp_trace"
-$PY eval.py checkpoint="$OUT/train_dp_trace" planner=learned planner.checkpoint="$OUT/planner" $EVAL \
+run $PY eval.py checkpoint="$OUT/train_dp" $EVAL label=DP out_dir="${EV}_dp"
+run $PY eval.py checkpoint="$OUT/train_dp_trace" planner=oracle $EVAL label=DP+oracle out_dir="${EV}_dp_trace"
+run $PY eval.py checkpoint="$OUT/train_dp_trace" planner=learned planner.checkpoint="$OUT/planner" $EVAL \
     label=DP+learned out_dir="${EV}_dp_learned"
-$PY -m tracepolicy.eval compare "${EV}_dp" "${EV}_dp_trace" "${EV}_dp_learned" \
+run $PY -m tracepolicy.eval compare "${EV}_dp" "${EV}_dp_trace" "${EV}_dp_learned" \
     --labels DP DP+oracle DP+learned --out "$OUT/compare"
-cat "$OUT/compare/compare.md"
+run cat "$OUT/compare/compare.md"

@@ -1,0 +1,82 @@
+"""The shell entry points: scripts/main.sh and scripts/experiment.sh, run with DRY_RUN=1.
+
+A dry run executes everything but the steps' commands (which it prints): the variables' defaults, the
+counterpart tasks of extra suites, the refusal of overlapping init states. It catches a script that no
+longer runs at all before a user spends half an hour finding out.
+"""
+
+import os
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def dry_run(script, tmp_path, **variables):
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("STEPS", "TASKS", "SUITE", "EXTRA_SUITES")
+    }
+    env.update(
+        DRY_RUN="1",
+        TRACEPOLICY_CACHE=str(tmp_path / "cache"),
+        OUT=str(tmp_path / "out"),
+        **variables,
+    )
+    result = subprocess.run(
+        ["bash", str(ROOT / "scripts" / script)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    commands = [line[2:] for line in result.stdout.splitlines() if line.startswith("+ ")]
+    return result, commands
+
+
+def test_the_main_job_runs_every_step_at_its_default(tmp_path):
+    result, commands = dry_run("main.sh", tmp_path)
+    assert result.returncode == 0, result.stderr
+    generate = [c for c in commands if " tracepolicy.data generate " in c]
+    assert len(generate) == 1 and "suite=libero_goal tasks=[1,8] demos_per_task=10" in generate[0]
+    train = [c for c in commands if " train.py " in c]
+    assert len(train) == 2
+    assert all(
+        "policy.language=none" in c and "steps=1000" in c and "batch_size=64" in c for c in train
+    )
+    assert "trace=none" in train[0] and "trace=tokens_gripper suite.requery_every=null" in train[1]
+    evals = [c for c in commands if " eval.py " in c]
+    assert [("planner=oracle" in c, "planner=learned" in c) for c in evals] == [
+        (False, False),
+        (True, False),
+        (False, True),
+    ]
+    assert all("first_init_state=0" in c and "episodes_per_task=10" in c for c in evals)
+    assert any(" tracepolicy.eval compare " in c for c in commands)
+
+
+def test_extra_suites_get_their_counterpart_tasks_and_join_the_planners_data(tmp_path):
+    result, commands = dry_run(
+        "experiment.sh",
+        tmp_path,
+        SUITE="libero_goal_swap",
+        TASKS="[8,9]",
+        EXTRA_SUITES="libero_goal",
+    )
+    assert result.returncode == 0, result.stderr
+    generate = [c for c in commands if " tracepolicy.data generate " in c]
+    assert [c.split()[4:6] for c in generate] == [
+        ["suite=libero_goal_swap", "tasks=[8,9]"],
+        ["suite=libero_goal", "tasks=[8,9]"],
+    ]
+    datasets = tmp_path / "cache" / "datasets"
+    planner = next(c for c in commands if " tracepolicy.planners.learned train " in c)
+    assert f"--data {datasets / 'libero_goal_swap'} {datasets / 'libero_goal'} --out" in planner
+    assert all("data.extra_suites=[libero_goal]" in c for c in commands if " train.py " in c)
+
+
+def test_demo_init_states_that_are_evaluated_are_refused(tmp_path):
+    result, commands = dry_run("experiment.sh", tmp_path, DEMO_INITS="[3,4,12]", EPISODES="5")
+    assert result.returncode != 0
+    assert "DEMO_INITS and the evaluation init states overlap at [3, 4]" in result.stderr
+    assert commands == []
