@@ -215,6 +215,21 @@ def test_compare_records_what_each_arm_was(tmp_path):
     write_reports(dp, run, EpisodeLog(dp / "episodes.jsonl").records())
     a = compare_runs([dp, tr], ["DP", "DP+oracle"])["arm_info"]["DP"]
     assert a["language"] == "none" and a["instruction"] is False
+    # Demos of other suites in training (data.extra_suites) are named beside the training suite.
+    mixed = {
+        **meta,
+        "env": {"suite": "libero_goal", "tasks": [0, 1], "extra_suites": ["libero_goal_swap"]},
+    }
+    save_checkpoint(tmp_path / "mixed", 20, TracePolicy(cfg, stats), mixed, stats)
+    run = json.loads((tr / "summary.json").read_text())["run"]
+    run.update(checkpoint=str(tmp_path / "mixed"))
+    write_reports(tr, run, EpisodeLog(tr / "episodes.jsonl").records())
+    result = compare_runs([dp, tr], ["DP", "DP+oracle"])
+    assert result["arm_info"]["DP+oracle"]["extra_suites"] == ["libero_goal_swap"]
+    assert result["arm_info"]["DP"]["extra_suites"] == []
+    assert "| DP+oracle | libero_goal | libero_goal + libero_goal_swap | tokens |" in markdown(
+        result
+    )
 
 
 def test_runs_on_different_suites_are_compared_only_when_asked(tmp_path):

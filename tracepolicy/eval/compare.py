@@ -132,6 +132,7 @@ def arm_info(run: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {
         "suite": settings.get("suite"),
         "trained_on": (info.get("trained_on") or {}).get("suite"),
+        "extra_suites": None,  # the suites whose demos joined trained_on's (data.extra_suites)
         "instruction": bool(settings.get("instruction", True)),
         "planner": planner.get("name") if planner else None,
         "checkpoint": info.get("checkpoint"),
@@ -148,6 +149,7 @@ def arm_info(run: dict[str, Any]) -> dict[str, Any]:
         return out
     policy, train, env = config.get("policy", {}), config.get("train", {}), config.get("env", {})
     out["trained_on"] = out["trained_on"] or env.get("suite")
+    out["extra_suites"] = list(env.get("extra_suites") or [])
     tasks = env.get("tasks") or []
     batch = train.get("batch_size")
     step = out["step"] if out["step"] is not None else train.get("steps")
@@ -463,8 +465,11 @@ def markdown(result: dict[str, Any]) -> str:
             a = result["arm_info"][label]
             options = a.get("trace_options") or {}
             budget = (a.get("training") or {}).get("samples_per_task")
+            trained = " + ".join(
+                s for s in [a.get("trained_on"), *(a.get("extra_suites") or [])] if s
+            )
             lines.append(
-                f"| {label} | {a.get('suite') or '-'} | {a.get('trained_on') or '-'} "
+                f"| {label} | {a.get('suite') or '-'} | {trained or '-'} "
                 f"| {a.get('trace_mode') or '-'} | "
                 f"{options.get('trace_frame') or '-' if a.get('trace_mode') != 'none' else '-'} | "
                 f"{a.get('language') or '-'} | {'yes' if a['instruction'] else 'no'} | "
