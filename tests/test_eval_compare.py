@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tracepolicy.eval.compare import compare_runs, markdown, write_comparison
+from tracepolicy.eval.compare import compare_runs, load_run, markdown, write_comparison
 from tracepolicy.eval.records import EpisodeLog, EpisodeRecord
 from tracepolicy.eval.report import write_reports
 
@@ -19,6 +19,7 @@ def _write_run(
     seed_offset=0,
     digest="abc",
     half_done=None,  # two goal conditions per task: failures with k in half_done met one of them
+    first_init=0,
 ):
     log = EpisodeLog(folder / "episodes.jsonl")
     for task_id, wins in successes_by_task.items():
@@ -28,8 +29,8 @@ def _write_run(
                     suite=suite,
                     task_id=task_id,
                     task_name=f"task_{task_id}",
-                    init_state_id=k,
-                    seed=1000 * task_id + k + seed_offset,
+                    init_state_id=first_init + k,
+                    seed=1000 * task_id + first_init + k + seed_offset,
                     success=bool(win),
                     length=120 if win else 300,
                     limit=300,
@@ -51,6 +52,8 @@ def _write_run(
             "num_envs": 1,
             "render_profile": "libero",
             "requery_every": None,
+            "first_init_state": first_init,
+            "episodes_per_task": max(len(w) for w in successes_by_task.values()),
         },
     }
     write_reports(folder, run, log.records())
@@ -273,3 +276,22 @@ def test_runs_on_different_suites_are_compared_only_when_asked(tmp_path):
     assert "DP on libero_goal, DP swap on libero_goal_swap, DP again on libero_goal" in md
     assert "| DP swap | libero_goal_swap | - |" in md  # the Arms table names the evaluated suite
     assert "| libero_goal_swap | 8: task_8 | - | 25.0 [5, 70] | - |" in md
+
+
+def test_an_evaluation_split_by_init_state_range_is_one_arm(tmp_path):
+    """Shards of one arm over init states 0-1 and 30-32 merge into one arm of five episodes per task;
+    an arm whose shards cover the same init states twice is refused."""
+    for label in ("DP", "DP+oracle"):
+        _write_run(tmp_path / label / "first", label, {8: [1, 0]})
+        _write_run(tmp_path / label / "second", label, {8: [1, 1, 0]}, first_init=30)
+    merged = load_run(tmp_path / "DP")
+    assert sorted(e["init_state_id"] for e in merged["episodes"]) == [0, 1, 30, 31, 32]
+    assert merged["summary"]["run"]["settings"]["first_init_state"] is None
+    result = compare_runs([tmp_path / "DP", tmp_path / "DP+oracle"])
+    assert (
+        result["identical_episodes"]["identical"] and result["identical_episodes"]["episodes"] == 5
+    )
+    assert result["tasks"][0]["arms"]["DP"]["successes"] == 3
+    _write_run(tmp_path / "DP" / "again", "DP", {8: [1, 1]}, first_init=31)
+    with pytest.raises(ValueError, match=r"episode \('libero_goal', 8, 31\) is in two shards"):
+        load_run(tmp_path / "DP")

@@ -41,8 +41,16 @@ PAPER_ROWS = {  # Embodied-R1 appendix, 50 demos per task (success %)
 }
 
 
-# Settings that may differ between the shards of one arm (a multirun over suites or task lists).
-SHARD_SETTINGS = ("suite", "tasks", "limit", "max_episode_steps")
+# Settings that may differ between the shards of one arm: a multirun over suites or task lists, or
+# one evaluation split by init-state range (e.g. init states 0-24 and 25-49 on two machines).
+SHARD_SETTINGS = (
+    "suite",
+    "tasks",
+    "limit",
+    "max_episode_steps",
+    "first_init_state",
+    "episodes_per_task",
+)
 
 
 def load_run(path: str | os.PathLike) -> dict[str, Any]:
@@ -114,6 +122,9 @@ def _merge_shards(folder: Path, shards: list[dict[str, Any]]) -> dict[str, Any]:
         **run["settings"],
         "suite": ",".join(suites),  # one name for an arm over several suites
         "tasks": sorted({e["task_id"] for e in episodes}),
+        # the episodes, not one shard's range, say which init states ran
+        "first_init_state": None,
+        "episodes_per_task": None,
     }
     run["shards"] = [s["path"] for s in shards]
     return {"summary": build_summary(run, episodes), "episodes": episodes, "path": str(folder)}
