@@ -36,6 +36,7 @@ from tqdm import tqdm
 
 from tracepolicy.data import sidecar
 from tracepolicy.data.hdf5 import DemoFileReader
+from tracepolicy.errors import ConfigError, report_user_errors
 from tracepolicy.images import resize_frames, to_upright
 from tracepolicy.io import atomic_path, atomic_write
 from tracepolicy.paths import trace_sidecar
@@ -182,7 +183,7 @@ def parse_id_list(text: str | None) -> list[int] | None:
     for part in text.split(","):
         m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
         if not m:
-            raise ValueError(f"bad init-state list {text!r}: expected e.g. '40-49' or '3,7,9'")
+            raise ConfigError(f"bad init-state list {text!r}: expected e.g. '40-49' or '3,7,9'")
         lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
         ids += list(range(lo, hi + 1))
     return ids
@@ -560,7 +561,10 @@ def evaluate(
     holdout = val_init_states if val_init_states is not None else config["val_init_states"]
     part = samples.subset(np.isin(samples.init_state_ids, holdout))
     if not len(part):
-        raise ValueError(f"no frames from the held-out init states {holdout} in {list(data)}")
+        raise ConfigError(
+            f"--val-init-states: no frames from init states {holdout} in {list(data)} "
+            f"(found {sorted(set(samples.init_state_ids.tolist()))}); name the init states of the data"
+        )
     result = pixel_errors(
         predict(model, part.images, part.instructions), part.traces, samples.resolution
     )
@@ -570,6 +574,7 @@ def evaluate(
     return result
 
 
+@report_user_errors  # a bad value or file: one line and exit status 2
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m tracepolicy.planners.learned", description=__doc__.split("\n")[0]

@@ -196,6 +196,23 @@ def test_train_reduces_error_checkpoint_reloads_and_resumes(data_dir, tmp_path, 
     assert report["val_init_states"] == [8, 9] and report["rmse_px"] == pytest.approx(
         m["val"]["rmse_px"], rel=1e-4
     )
+    # Init states the data does not hold: one line naming the option and what the data holds.
+    with pytest.raises(SystemExit) as stop:
+        main(
+            [
+                "evaluate",
+                "--checkpoint",
+                str(ckpt),
+                "--data",
+                str(data_dir),
+                "--val-init-states",
+                "40-41",
+            ]
+        )
+    errors = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error:")]
+    assert stop.value.code == 2 and len(errors) == 1, errors
+    assert errors[0].startswith("error: --val-init-states: no frames from init states [40, 41]")
+    assert "(found [0, 1," in errors[0]
 
 
 def planner_request(samples, i):
