@@ -54,7 +54,6 @@ sampled) SUFFIX="-sampled"; STARTS="layout_seeds=$DEMO_SEEDS" ;;
 *) echo "experiment: LAYOUTS=$LAYOUTS; expected official or sampled" >&2; exit 2 ;;
 esac
 DATASETS=${TRACEPOLICY_CACHE:-$HOME/.cache/tracepolicy}/datasets
-DATA_DIR=$DATASETS/$SUITE$SUFFIX
 mkdir -p "$OUT"
 
 # Evaluation init states must not be demo init states (a demo's scene would be a training example).
