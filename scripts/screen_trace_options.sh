@@ -9,7 +9,8 @@
 #     TASKS='[1,4,7,8]' STEPS=1500 bash scripts/screen_trace_options.sh
 #
 # ARMS (one per line: "name train.py-overrides") defaults to the options below; GUIDANCE lists the trace
-# guidance weights scored for arms trained with trace dropout.
+# guidance weights scored for arms trained with trace dropout; SCORE_STEPS='500 1000 1500' also scores
+# those earlier budgets, each against DP at the same step (the arms then keep every checkpoint).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -36,6 +37,13 @@ DEMOS=${DEMOS:-20}
 TRAIN="suite=libero_goal suite.tasks=$TASKS data.root=$DATA data.generate=false data.demos_per_task=$DEMOS \
 data.render_resolution=64 data.render_profile=fast preset=cpu steps=$STEPS batch_size=$BATCH save_every=250 \
 log_every=50 resume=true num_threads=1"
+SCORE_STEPS=${SCORE_STEPS:-}
+STEP_ARGS=()
+if [ -n "$SCORE_STEPS" ]; then
+  TRAIN="$TRAIN keep_checkpoints=0"
+  # shellcheck disable=SC2206
+  STEP_ARGS=(--steps $SCORE_STEPS "$STEPS")
+fi
 
 names=()
 while read -r name overrides; do
@@ -51,6 +59,7 @@ wait
 ckpts=()
 for name in "${names[@]}"; do ckpts+=("$OUT/$name"); done
 # shellcheck disable=SC2086
-$PY -m tracepolicy.eval trace-use "${ckpts[@]}" --data "$HELD_OUT" --guidance $GUIDANCE --out "$OUT/trace_use"
+$PY -m tracepolicy.eval trace-use "${ckpts[@]}" --data "$HELD_OUT" --guidance $GUIDANCE "${STEP_ARGS[@]}" \
+  --out "$OUT/trace_use"
 $PY -m tracepolicy.eval screen "$OUT/trace_use/trace_use.json" --baseline "$OUT/dp" --out "$OUT"
 cat "$OUT/screen.md"

@@ -19,8 +19,8 @@ STATS = {
 }
 
 
-def _checkpoint(root, trace_mode, **overrides):
-    torch.manual_seed(0)
+def _checkpoint(root, trace_mode, step=1, seed=0, **overrides):
+    torch.manual_seed(seed)
     cfg = PolicyConfig.preset(
         "smoke",
         trace_mode=trace_mode,
@@ -29,7 +29,7 @@ def _checkpoint(root, trace_mode, **overrides):
         num_inference_steps=2,
     )
     env = {"suite": "libero_goal", "trace_schedule": {"requery_every": None}}
-    save_checkpoint(root, 1, TracePolicy(cfg, STATS), {"env": env, "train": {}}, STATS)
+    save_checkpoint(root, step, TracePolicy(cfg, STATS), {"env": env, "train": {}}, STATS)
     return str(root)
 
 
@@ -159,3 +159,40 @@ def test_screen_passes_an_option_only_when_it_reads_the_trace_and_beats_dp(tmp_p
     assert "| read_and_better | plain |" in capsys.readouterr().out
     with pytest.raises(KeyError, match="baseline"):
         screen(result, "runs/missing")
+
+
+def test_steps_hold_each_budget_against_dp_at_the_same_budget(setup, tmp_path, capsys):
+    from tracepolicy.eval.trace_use import screen
+
+    data = str(setup[0] / "data")
+    dp, dpt = str(tmp_path / "runs" / "dp"), str(tmp_path / "runs" / "dpt")
+    for step in (1, 2):  # other weights at each step: a baseline of the wrong step would show
+        _checkpoint(dp, "none", step=step, seed=step)
+        _checkpoint(dpt, "tokens", step=step, seed=10 + step)
+    argv = ["trace-use", dp, dpt, "--data", data, "--samples", "8", "--steps", "1", "2"]
+    assert main([*argv, "--out", str(tmp_path / "tu")]) == 0
+    result = json.loads((tmp_path / "tu" / "trace_use.json").read_text())
+    assert sorted(result) == [f"{run}/checkpoints/{s:06d}" for run in (dp, dpt) for s in (1, 2)]
+    rows = {(r["arm"], r["step"]): r for r in screen(result, dp)}
+    for step in (1, 2):
+        own = result[f"{dpt}/checkpoints/{step:06d}"]["mse_true_trace"]
+        base = result[f"{dp}/checkpoints/{step:06d}"]["mse_true_trace"]
+        assert rows[("dpt", step)]["mse_vs_baseline"] == pytest.approx(own / base)
+    assert result[f"{dp}/checkpoints/000001"] != result[f"{dp}/checkpoints/000002"]
+    (tmp_path / "tu.json").write_text(json.dumps(result))
+    capsys.readouterr()
+    assert (
+        main(["screen", str(tmp_path / "tu.json"), "--baseline", dp, "--out", str(tmp_path)]) == 0
+    )
+    assert "| dpt | 2 | plain |" in capsys.readouterr().out
+    # A trace arm at a step the baseline lacks has no fair baseline: refused, not paired with another.
+    del result[f"{dp}/checkpoints/000002"]
+    result[f"{dp}/checkpoints/000003"] = result[f"{dp}/checkpoints/000001"]
+    with pytest.raises(KeyError, match="no checkpoint at step 2"):
+        screen(result, dp)
+    # A step that was not kept is named with the steps that were.
+    with pytest.raises(SystemExit) as exit_:
+        main([*argv[:-2], "3"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "step 3" in err and "[1, 2]" in err and dp in err

@@ -237,6 +237,13 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--data", required=True, help="folder of held-out *_demo.hdf5 files, labelled")
     t.add_argument("--samples", type=int, default=256)
     t.add_argument(
+        "--steps",
+        type=int,
+        nargs="+",
+        default=None,
+        help="score each run's step folders at these training steps (a budget curve)",
+    )
+    t.add_argument(
         "--guidance",
         type=float,
         nargs="*",
@@ -298,8 +305,10 @@ def main(argv: list[str] | None = None) -> int:
         print(screen_markdown(rows))
         return 0
     if args.command == "trace-use":
-        from .trace_use import markdown, trace_use, write
+        from .trace_use import checkpoints_at_steps, markdown, trace_use, write
 
+        if args.steps:
+            args.checkpoints = checkpoints_at_steps(args.checkpoints, args.steps)
         result = trace_use(args.checkpoints, args.data, args.samples, guidance=args.guidance)
         print(markdown(result))
         if args.out:

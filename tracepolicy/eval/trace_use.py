@@ -7,6 +7,8 @@ policy that relies on the trace gets clearly worse with the swapped trace; equal
 ignore it. The sampling noise is seeded identically for both, so the difference is the trace's effect alone.
 
     python -m tracepolicy.eval trace-use runs/exp/train_dp runs/exp/train_dp_trace --data HELD_OUT_DIR
+    # the same at several training budgets (step folders kept with keep_checkpoints=0)
+    python -m tracepolicy.eval trace-use RUN_DP RUN_TRACE --data HELD_OUT_DIR --steps 500 1000 2000
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 import torch
 
 from tracepolicy.batch_keys import ACTION, DROP_INSTRUCTION, TRACE, TRACE_VALID
+from tracepolicy.errors import MissingFileError
 from tracepolicy.io import atomic_write, atomic_write_json
 
 
@@ -58,6 +61,31 @@ def _scores(policy, dataset, idx: np.ndarray, drop_instruction: bool) -> dict[st
         scores["mse_swapped_trace"] = float(other.mean())
         scores["swapped_over_true"] = scores["mse_swapped_trace"] / own
     return scores
+
+
+def checkpoints_at_steps(runs: Sequence[str], steps: Sequence[int]) -> list[str]:
+    """The step folders `RUN/checkpoints/{step:06d}` of every run at every step, run by run."""
+    from tracepolicy.training.checkpoint import step_folders
+
+    out = []
+    for run in runs:
+        folders = {int(f.name): f for f in step_folders(Path(run) / "checkpoints")}
+        for step in steps:
+            if step not in folders:
+                raise MissingFileError(
+                    f"trace-use: {run} has no checkpoint at step {step} (it has "
+                    f"{sorted(folders) or 'none'}; train with keep_checkpoints=0 to keep every one)"
+                )
+            out.append(str(folders[step]))
+    return out
+
+
+def arm_and_step(checkpoint: str) -> tuple[str, int | None]:
+    """`runs/s/dp` -> ("dp", None); `runs/s/dp/checkpoints/000500` -> ("dp", 500)."""
+    p = Path(checkpoint)
+    if p.parent.name == "checkpoints" and p.name.isdigit():
+        return p.parent.parent.name, int(p.name)
+    return p.name, None
 
 
 def trace_use(
@@ -152,21 +180,38 @@ PASS_MSE_VS_BASELINE = 0.9
 
 def screen(result: dict[str, dict], baseline: str) -> list[dict]:
     """One row per trace checkpoint (and per guidance weight): its scores against the baseline's
-    (a trace-free DP of the same data and budget) own-trace MSE, and whether it passes."""
-    by_name = {Path(k).name: v for k, v in result.items()}
-    base = result.get(baseline) or by_name.get(Path(baseline).name)
-    if base is None:
+    (a trace-free DP of the same data and budget) own-trace MSE, and whether it passes. Where the
+    scores hold step folders, each is held against the baseline's checkpoint at the same step."""
+    if baseline in result:
+        base_by_step = {arm_and_step(baseline)[1]: result[baseline]}
+    else:
+        name = arm_and_step(baseline)[0]
+        base_by_step = {
+            arm_and_step(k)[1]: v for k, v in result.items() if arm_and_step(k)[0] == name
+        }
+    if not base_by_step:
         raise KeyError(f"screen: baseline {baseline!r} is not among {sorted(result)}")
-    base_mse = base["mse_true_trace"]
     rows = []
     for ckpt, r in result.items():
+        arm, step = arm_and_step(ckpt)
+        if step in base_by_step:
+            base = base_by_step[step]
+        elif len(base_by_step) == 1:  # one baseline for every budget
+            base = next(iter(base_by_step.values()))
+        else:
+            raise KeyError(
+                f"screen: baseline {baseline!r} has no checkpoint at step {step} of {ckpt} "
+                f"(it has steps {sorted(s for s in base_by_step if s is not None)})"
+            )
+        base_mse = base["mse_true_trace"]
         variants = [("", r)] + [(f"guidance {w}", g) for w, g in r.get("guidance", {}).items()]
         for variant, s in variants:
             ratio = s.get("swapped_over_true")
             vs_base = s["mse_true_trace"] / base_mse
             rows.append(
                 {
-                    "arm": Path(ckpt).name,
+                    "arm": arm,
+                    "step": step,
                     "variant": variant,
                     "trace_mode": r["trace_mode"],
                     "mse_own": s["mse_true_trace"],
@@ -184,17 +229,19 @@ def screen(result: dict[str, dict], baseline: str) -> list[dict]:
 
 
 def screen_markdown(rows: list[dict]) -> str:
+    steps = any(r.get("step") is not None for r in rows)
     lines = [
-        f"| arm | sampling | action MSE, own trace | swapped trace | ratio (>= {PASS_RATIO}) "
-        f"| own / DP (<= {PASS_MSE_VS_BASELINE}) | passes |",
-        "| --- | --- | ---: | ---: | ---: | ---: | --- |",
+        f"| arm |{' step |' if steps else ''} sampling | action MSE, own trace | swapped trace "
+        f"| ratio (>= {PASS_RATIO}) | own / DP (<= {PASS_MSE_VS_BASELINE}) | passes |",
+        f"| --- |{' ---: |' if steps else ''} --- | ---: | ---: | ---: | ---: | --- |",
     ]
     for r in rows:
         swapped = "-" if r["mse_swapped"] is None else f"{r['mse_swapped']:.5f}"
         ratio = "-" if r["ratio"] is None else f"{r['ratio']:.3f}"
+        step = f" {r['step']} |" if steps else ""
         lines.append(
-            f"| {r['arm']} | {r['variant'] or 'plain'} | {r['mse_own']:.5f} | {swapped} | {ratio} "
-            f"| {r['mse_vs_baseline']:.3f} | {'yes' if r['passes'] else 'no'} |"
+            f"| {r['arm']} |{step} {r['variant'] or 'plain'} | {r['mse_own']:.5f} | {swapped} "
+            f"| {ratio} | {r['mse_vs_baseline']:.3f} | {'yes' if r['passes'] else 'no'} |"
         )
     return "\n".join(lines)
 
