@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from fixtures import write_tiny_suite
@@ -43,8 +44,18 @@ def setup(tmp_path_factory):
 def test_trace_policy_is_scored_with_both_traces_and_dp_with_one(setup):
     tmp, dp, dpt = setup
     result = trace_use([dp, dpt], str(tmp / "data"), samples=16)
-    assert set(result[dp]) == {"trace_mode", "samples", "mse_true_trace"}
+    assert set(result[dp]) == {
+        "trace_mode",
+        "samples",
+        "frames",
+        "mse_true_trace",
+        "frame_mse_true_trace",
+    }
     r = result[dpt]
+    # Both scored the same frames, each frame's error kept: what screen's paired intervals need.
+    assert r["frames"] == result[dp]["frames"] and len(set(r["frames"])) == 16
+    assert len(r["frame_mse_true_trace"]) == len(r["frame_mse_swapped_trace"]) == 16
+    assert sum(r["frame_mse_true_trace"]) / 16 == pytest.approx(r["mse_true_trace"], rel=1e-3)
     assert r["samples"] == 16 and r["mse_true_trace"] > 0
     # The same diffusion noise in both passes: a differing error is the trace's effect, and an
     # untrained trace policy's actions do depend on the trace.
@@ -196,3 +207,49 @@ def test_steps_hold_each_budget_against_dp_at_the_same_budget(setup, tmp_path, c
     assert exit_.value.code == 2
     err = capsys.readouterr().err
     assert "step 3" in err and "[1, 2]" in err and dp in err
+
+
+def test_screen_intervals_pair_the_same_frames_and_are_wide_when_frames_differ():
+    from tracepolicy.eval.trace_use import screen
+
+    rng = np.random.default_rng(0)
+    dp_err = rng.gamma(2.0, 0.02, size=256).tolist()
+
+    def arm(errors, frames, swapped=None):
+        swapped = swapped or [2 * e for e in errors]
+        return {
+            "trace_mode": "tokens",
+            "samples": 256,
+            "frames": frames,
+            "mse_true_trace": sum(errors) / len(errors),
+            "mse_swapped_trace": sum(swapped) / len(swapped),
+            "swapped_over_true": sum(swapped) / sum(errors),
+            "frame_mse_true_trace": errors,
+            "frame_mse_swapped_trace": swapped,
+        }
+
+    frames = list(range(256))
+    result = {
+        "runs/dp": {
+            "trace_mode": "none",
+            "samples": 256,
+            "frames": frames,
+            "mse_true_trace": sum(dp_err) / 256,
+            "frame_mse_true_trace": dp_err,
+        },
+        # 0.8x DP's error on every frame: paired, the interval is the point itself
+        "runs/same_frames": arm([0.8 * e for e in dp_err], frames),
+        # the same errors said to be of other frames: resampled independently, a wide interval
+        "runs/other_frames": arm([0.8 * e for e in dp_err], list(range(256, 512))),
+        "runs/old_file": {k: v for k, v in arm(dp_err, frames).items() if "frame" not in k},
+    }
+    rows = {r["arm"]: r for r in screen(result, "runs/dp")}
+    lo, hi = rows["same_frames"]["mse_vs_baseline_ci95"]
+    assert lo == pytest.approx(0.8) and hi == pytest.approx(0.8)
+    assert rows["same_frames"]["ratio_ci95"] == pytest.approx([2.0, 2.0])
+    lo, hi = rows["other_frames"]["mse_vs_baseline_ci95"]
+    assert lo < 0.75 and hi > 0.85  # 256 gamma-distributed frames resolve no better than ~+-10%
+    assert (
+        rows["old_file"]["mse_vs_baseline_ci95"] is None
+    )  # scores written before frames were kept
+    assert rows["old_file"]["ratio_ci95"] is None

@@ -52,14 +52,18 @@ def chunk_errors(
     return np.concatenate(errors)
 
 
-def _scores(policy, dataset, idx: np.ndarray, drop_instruction: bool) -> dict[str, float]:
-    """Action MSE with the own trace and, for a trace policy, with a swapped one, and their ratio."""
-    own = float(chunk_errors(policy, dataset, idx, False, drop_instruction=drop_instruction).mean())
-    scores = {"mse_true_trace": own}
+def _scores(policy, dataset, idx: np.ndarray, drop_instruction: bool) -> dict[str, Any]:
+    """Action MSE with the own trace and, for a trace policy, with a swapped one, and their ratio;
+    the per-frame errors too, so that `screen` can put intervals on the ratios."""
+    own_err = chunk_errors(policy, dataset, idx, False, drop_instruction=drop_instruction)
+    own = float(own_err.mean())
+    scores: dict[str, Any] = {"mse_true_trace": own}
     if policy.cfg.trace_mode != "none":
         other = chunk_errors(policy, dataset, idx, True, drop_instruction=drop_instruction)
         scores["mse_swapped_trace"] = float(other.mean())
         scores["swapped_over_true"] = scores["mse_swapped_trace"] / own
+        scores["frame_mse_swapped_trace"] = [float(f"{e:.4g}") for e in other]
+    scores["frame_mse_true_trace"] = [float(f"{e:.4g}") for e in own_err]
     return scores
 
 
@@ -126,7 +130,8 @@ def trace_use(
         dataset = datasets[key]
         rng = np.random.default_rng(seed)
         idx = rng.choice(len(dataset), size=min(samples, len(dataset)), replace=False)
-        row = {"trace_mode": cfg.trace_mode, "samples": int(len(idx))}
+        # The frames (dataset indices) scored: equal lists let `screen` pair two checkpoints.
+        row = {"trace_mode": cfg.trace_mode, "samples": int(len(idx)), "frames": idx.tolist()}
         row.update(_scores(policy, dataset, idx, drop_instruction=False))
         if getattr(policy, "no_instruction", None) is not None:  # trained with language dropout
             row["no_instruction"] = _scores(policy, dataset, idx, drop_instruction=True)
@@ -176,6 +181,20 @@ def write(result: dict[str, dict], out: str | Path) -> None:
 # An option passes the screen when the policy reads its trace and the trace lowers the error.
 PASS_RATIO = 1.3
 PASS_MSE_VS_BASELINE = 0.9
+BOOTSTRAP_RESAMPLES = 2000
+
+
+def ratio_interval(
+    numerator: Sequence[float], denominator: Sequence[float], paired: bool, seed: int = 0
+) -> list[float]:
+    """95% percentile-bootstrap interval of mean(numerator) / mean(denominator) over frames:
+    resampled jointly when both are errors on the same frames, independently otherwise."""
+    num, den = np.asarray(numerator, dtype=float), np.asarray(denominator, dtype=float)
+    rng = np.random.default_rng(seed)
+    i = rng.integers(0, len(num), size=(BOOTSTRAP_RESAMPLES, len(num)))
+    j = i if paired else rng.integers(0, len(den), size=(BOOTSTRAP_RESAMPLES, len(den)))
+    ratios = num[i].mean(axis=1) / den[j].mean(axis=1)
+    return [float(np.percentile(ratios, 2.5)), float(np.percentile(ratios, 97.5))]
 
 
 def screen(result: dict[str, dict], baseline: str) -> list[dict]:
@@ -204,10 +223,13 @@ def screen(result: dict[str, dict], baseline: str) -> list[dict]:
                 f"(it has steps {sorted(s for s in base_by_step if s is not None)})"
             )
         base_mse = base["mse_true_trace"]
+        paired = r.get("frames") is not None and r.get("frames") == base.get("frames")
         variants = [("", r)] + [(f"guidance {w}", g) for w, g in r.get("guidance", {}).items()]
         for variant, s in variants:
             ratio = s.get("swapped_over_true")
             vs_base = s["mse_true_trace"] / base_mse
+            own_f, base_f = s.get("frame_mse_true_trace"), base.get("frame_mse_true_trace")
+            swapped_f = s.get("frame_mse_swapped_trace")
             rows.append(
                 {
                     "arm": arm,
@@ -217,7 +239,13 @@ def screen(result: dict[str, dict], baseline: str) -> list[dict]:
                     "mse_own": s["mse_true_trace"],
                     "mse_swapped": s.get("mse_swapped_trace"),
                     "ratio": ratio,
+                    "ratio_ci95": ratio_interval(swapped_f, own_f, paired=True)
+                    if swapped_f and own_f
+                    else None,
                     "mse_vs_baseline": vs_base,
+                    "mse_vs_baseline_ci95": ratio_interval(own_f, base_f, paired)
+                    if own_f and base_f
+                    else None,
                     "passes": bool(
                         ratio is not None
                         and ratio >= PASS_RATIO
@@ -226,6 +254,12 @@ def screen(result: dict[str, dict], baseline: str) -> list[dict]:
                 }
             )
     return rows
+
+
+def _with_interval(value: float | None, interval: list[float] | None) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.3f}" + ("" if interval is None else f" [{interval[0]:.3f}, {interval[1]:.3f}]")
 
 
 def screen_markdown(rows: list[dict]) -> str:
@@ -237,12 +271,17 @@ def screen_markdown(rows: list[dict]) -> str:
     ]
     for r in rows:
         swapped = "-" if r["mse_swapped"] is None else f"{r['mse_swapped']:.5f}"
-        ratio = "-" if r["ratio"] is None else f"{r['ratio']:.3f}"
+        ratio = _with_interval(r["ratio"], r.get("ratio_ci95"))
+        vs_base = _with_interval(r["mse_vs_baseline"], r.get("mse_vs_baseline_ci95"))
         step = f" {r['step']} |" if steps else ""
         lines.append(
             f"| {r['arm']} |{step} {r['variant'] or 'plain'} | {r['mse_own']:.5f} | {swapped} "
-            f"| {ratio} | {r['mse_vs_baseline']:.3f} | {'yes' if r['passes'] else 'no'} |"
+            f"| {ratio} | {vs_base} | {'yes' if r['passes'] else 'no'} |"
         )
+    lines.append(
+        "\nIntervals: 95% bootstrap over the scored frames (paired where two checkpoints scored the "
+        "same frames); an option passes on the point estimates."
+    )
     return "\n".join(lines)
 
 
