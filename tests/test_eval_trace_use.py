@@ -249,7 +249,6 @@ def test_screen_intervals_pair_the_same_frames_and_are_wide_when_frames_differ()
     assert rows["same_frames"]["ratio_ci95"] == pytest.approx([2.0, 2.0])
     lo, hi = rows["other_frames"]["mse_vs_baseline_ci95"]
     assert lo < 0.75 and hi > 0.85  # 256 gamma-distributed frames resolve no better than ~+-10%
-    assert (
-        rows["old_file"]["mse_vs_baseline_ci95"] is None
-    )  # scores written before frames were kept
+    # Scores written before per-frame errors were kept: point estimates only.
+    assert rows["old_file"]["mse_vs_baseline_ci95"] is None
     assert rows["old_file"]["ratio_ci95"] is None
