@@ -254,8 +254,11 @@ def test_missing_data_is_generated_and_labelled_in_the_simulator(tmp_path):
 
 
 @pytest.mark.sim
-def test_a_gripper_frame_run_records_each_scene_projection(demo_root, tmp_path, monkeypatch):
-    """The checkpoint carries the projections it was trained with, so evaluation needs no env for it."""
+def test_a_gripper_frame_run_records_each_scene_projection_and_resumes(
+    demo_root, tmp_path, monkeypatch
+):
+    """The checkpoint carries the projections it was trained with, so evaluation needs no env for it;
+    a stopped run continues (the projections come from the scenes, not from the overrides)."""
     import numpy as np
     from tracepolicy.envs.libero.suites import get_task
 
@@ -263,8 +266,12 @@ def test_a_gripper_frame_run_records_each_scene_projection(demo_root, tmp_path, 
     from tracepolicy.training.checkpoint import load_checkpoint
 
     monkeypatch.setenv("TRACEPOLICY_CACHE", str(tmp_path / "cache"))
-    overrides = ("policy.trace_frame=gripper", "policy.trace_late_fusion=true")
-    train(_smoke(demo_root, *overrides), tmp_path / "run")
+    overrides = ("policy.trace_frame=gripper", "policy.trace_late_fusion=true", "steps=4")
+    train(_smoke(demo_root, *overrides, "save_every=2", "stop_after=2"), tmp_path / "run")
+    train(_smoke(demo_root, *overrides, "save_every=2", "resume=true"), tmp_path / "run")
+    assert (tmp_path / "run" / "checkpoints" / "last").readlink().name == "000004"
+    lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["step"] for x in lines] == [1, 2, 3, 4]
     cfg = load_checkpoint(tmp_path / "run").policy.cfg
     assert cfg.trace_frame == "gripper" and sorted(cfg.scene_projections) == sorted(
         cfg.instructions

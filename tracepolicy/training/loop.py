@@ -208,9 +208,13 @@ def _resume_point(cfg: DictConfig, run_dir: Path, rank: int) -> Path | None:
             f"resume=true: {run_dir / 'checkpoints'} has step folders {newer} newer than the newest "
             f"complete checkpoint {ckpt.name}, but incomplete; remove them to resume from {ckpt.name}"
         )
-    # Compare the policy config now (with the saved vocabulary, which the data may extend later).
-    saved = read_checkpoint_config(ckpt)
-    _check_resume_compatible(ckpt, policy_config(cfg, saved["policy"].get("instructions") or []))
+    # Compare the policy config now with the saved vocabulary and scene projections: both come from
+    # the data and the scenes (filled in later), not from the overrides this check is about.
+    saved = read_checkpoint_config(ckpt)["policy"]
+    now = policy_config(
+        cfg, saved.get("instructions") or [], saved.get("scene_projections") or None
+    )
+    _check_resume_compatible(ckpt, now)
     return ckpt
 
 
