@@ -10,7 +10,9 @@
 #
 # ARMS (one per line: "name train.py-overrides") defaults to the options below; GUIDANCE lists the trace
 # guidance weights scored for arms trained with trace dropout; SCORE_STEPS='500 1000 1500' also scores
-# those earlier budgets, each against DP at the same step (the arms then keep every checkpoint).
+# those earlier budgets, each against DP at the same step (the arms then keep every checkpoint); SAMPLES
+# held-out frames are scored (default 1024: differences of a few percent need that many and more than a
+# handful of held-out demos per task; the intervals resample whole demos).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -23,6 +25,7 @@ STEPS=${STEPS:-1500}
 BATCH=${BATCH:-64}
 PARALLEL=${PARALLEL:-2}
 GUIDANCE=${GUIDANCE:-1.5 2.0 3.0}
+SAMPLES=${SAMPLES:-1024}
 RQ="suite.requery_every=15"
 GRIP="policy.trace_frame=gripper policy.trace_late_fusion=true policy.trace_local_cond=true"
 ARMS=${ARMS:-"dp trace=none
@@ -60,6 +63,6 @@ ckpts=()
 for name in "${names[@]}"; do ckpts+=("$OUT/$name"); done
 # shellcheck disable=SC2086
 $PY -m tracepolicy.eval trace-use "${ckpts[@]}" --data "$HELD_OUT" --guidance $GUIDANCE "${STEP_ARGS[@]}" \
-  --out "$OUT/trace_use"
+  --samples "$SAMPLES" --spread --out "$OUT/trace_use"
 $PY -m tracepolicy.eval screen "$OUT/trace_use/trace_use.json" --baseline "$OUT/dp" --out "$OUT"
 cat "$OUT/screen.md"

@@ -47,11 +47,21 @@ def test_trace_policy_is_scored_with_both_traces_and_dp_with_one(setup):
     assert set(result[dp]) == {
         "trace_mode",
         "samples",
+        "demos",
         "frames",
+        "frame_demos",
         "mse_true_trace",
         "frame_mse_true_trace",
+        "mse_by_dim_true_trace",
     }
     r = result[dpt]
+    # Each frame's demo (4 demos in the data), for screen's demo-level intervals.
+    assert len(r["frame_demos"]) == 16 and set(r["frame_demos"]) <= {0, 1, 2, 3}
+    assert r["demos"] == len(set(r["frame_demos"]))
+    # The error split by action dimension averages back to the error.
+    dims = r["mse_by_dim_true_trace"]
+    assert list(dims) == ["x", "y", "z", "rx", "ry", "rz", "gripper"]
+    assert sum(dims.values()) / 7 == pytest.approx(r["mse_true_trace"], rel=1e-3)
     # Both scored the same frames, each frame's error kept: what screen's paired intervals need.
     assert r["frames"] == result[dp]["frames"] and len(set(r["frames"])) == 16
     assert len(r["frame_mse_true_trace"]) == len(r["frame_mse_swapped_trace"]) == 16
@@ -62,6 +72,38 @@ def test_trace_policy_is_scored_with_both_traces_and_dp_with_one(setup):
     assert r["mse_swapped_trace"] != r["mse_true_trace"]
     assert r["swapped_over_true"] == pytest.approx(r["mse_swapped_trace"] / r["mse_true_trace"])
     assert trace_use([dpt], str(tmp / "data"), samples=16)[dpt] == r  # deterministic
+
+
+def test_spread_is_the_variance_of_two_noise_draws(setup):
+    from tracepolicy.eval.trace_use import chunk_errors
+    from tracepolicy.training.checkpoint import load_policy
+    from tracepolicy.training.dataset import DemoDataset
+
+    tmp, dp, _ = setup
+    r = trace_use([dp], str(tmp / "data"), samples=16, spread=True)[dp]
+    policy = load_policy(dp).eval()
+    files = sorted((tmp / "data").glob("*_demo.hdf5"))
+    cfg = policy.cfg
+    data = DemoDataset(
+        files,
+        list(cfg.cameras),
+        cfg.image_size,
+        cfg.n_obs_steps,
+        cfg.horizon,
+        require_traces=False,
+        progress=False,
+    )
+    idx = np.asarray(r["frames"])
+    _, first = chunk_errors(policy, data, idx, False, with_actions=True)
+    _, again = chunk_errors(policy, data, idx, False, with_actions=True)
+    _, other = chunk_errors(policy, data, idx, False, noise_seed=1, with_actions=True)
+    # One noise seed reproduces its draw; another seed is another draw of the sampler.
+    assert np.array_equal(first, again) and not np.allclose(first, other)
+    assert r["sample_spread"] == pytest.approx(float(np.square(first - other).mean() / 2))
+    # A spread-free call does not pay for the second draw, and scores the rest alike.
+    plain = trace_use([dp], str(tmp / "data"), samples=16)[dp]
+    assert "sample_spread" not in plain
+    assert plain == {k: v for k, v in r.items() if k != "sample_spread"}
 
 
 def test_a_language_dropout_policy_is_also_scored_on_the_trace_alone(setup):
@@ -252,3 +294,49 @@ def test_screen_intervals_pair_the_same_frames_and_are_wide_when_frames_differ()
     # Scores written before per-frame errors were kept: point estimates only.
     assert rows["old_file"]["mse_vs_baseline_ci95"] is None
     assert rows["old_file"]["ratio_ci95"] is None
+
+
+def test_screen_intervals_resample_whole_demos_when_the_frames_name_them():
+    from tracepolicy.eval.trace_use import screen
+
+    # 16 demos of 16 frames, each frame's error its demo's: frames of a demo are alike, as in the
+    # held-out data, and the trace arm's error differs from DP's by a factor per demo.
+    rng = np.random.default_rng(1)
+    demo_dp = rng.gamma(2.0, 0.02, size=16)
+    demo_factor = rng.lognormal(0.0, 0.3, size=16)
+    demos = np.repeat(np.arange(16), 16)
+    dp_err, own_err = demo_dp[demos], (demo_dp * demo_factor)[demos]
+    frames = list(range(256))
+
+    def row(errors, mode, with_demos=True):
+        r = {
+            "trace_mode": mode,
+            "samples": 256,
+            "frames": frames,
+            "mse_true_trace": float(errors.mean()),
+            "frame_mse_true_trace": errors.tolist(),
+        }
+        if mode != "none":
+            r.update(
+                mse_swapped_trace=float(2 * errors.mean()),
+                swapped_over_true=2.0,
+                frame_mse_swapped_trace=(2 * errors).tolist(),
+            )
+        if with_demos:
+            r["frame_demos"] = demos.tolist()
+        return r
+
+    def arm_row(with_demos):
+        result = {
+            "runs/dp": row(dp_err, "none", with_demos),
+            "runs/arm": row(own_err, "tokens", with_demos),
+        }
+        return next(r for r in screen(result, "runs/dp") if r["arm"] == "arm")
+
+    new, old = arm_row(True), arm_row(False)
+    by_demo, by_frame = new["mse_vs_baseline_ci95"], old["mse_vs_baseline_ci95"]
+    assert new["interval_unit"] == "demos" and old["interval_unit"] == "frames"
+    # 16 independent demos, not 256 independent frames: about 4x the width (sqrt(256 / 16)).
+    assert (by_demo[1] - by_demo[0]) > 2.5 * (by_frame[1] - by_frame[0])
+    assert by_demo[0] < new["mse_vs_baseline"] < by_demo[1]
+    assert new["ratio_ci95"] == pytest.approx([2.0, 2.0])  # swapped = 2x own on every frame

@@ -235,7 +235,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     t.add_argument("checkpoints", nargs="+", help="run folders or checkpoints")
     t.add_argument("--data", required=True, help="folder of held-out *_demo.hdf5 files, labelled")
-    t.add_argument("--samples", type=int, default=256)
+    t.add_argument(
+        "--samples",
+        type=int,
+        default=1024,
+        help="held-out frames scored (fewer resolve a few percent poorly: frames of a demo are alike)",
+    )
     t.add_argument(
         "--steps",
         type=int,
@@ -249,6 +254,11 @@ def main(argv: list[str] | None = None) -> int:
         nargs="*",
         default=[],
         help="also score trace policies sampled with these trace guidance weights",
+    )
+    t.add_argument(
+        "--spread",
+        action="store_true",
+        help="also measure each policy's sampling variance (a second draw of the diffusion noise)",
     )
     t.add_argument(
         "--out", default=None, help="folder for trace_use.json/.md (default: print only)"
@@ -309,7 +319,9 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.steps:
             args.checkpoints = checkpoints_at_steps(args.checkpoints, args.steps)
-        result = trace_use(args.checkpoints, args.data, args.samples, guidance=args.guidance)
+        result = trace_use(
+            args.checkpoints, args.data, args.samples, guidance=args.guidance, spread=args.spread
+        )
         print(markdown(result))
         if args.out:
             write(result, args.out)

@@ -24,6 +24,9 @@ from tracepolicy.batch_keys import ACTION, DROP_INSTRUCTION, TRACE, TRACE_VALID
 from tracepolicy.errors import MissingFileError
 from tracepolicy.io import atomic_write, atomic_write_json
 
+# LIBERO's 7-D action: end-effector translation and rotation deltas, then the gripper command.
+ACTION_DIMS = ("x", "y", "z", "rx", "ry", "rz", "gripper")
+
 
 def chunk_errors(
     policy,
@@ -32,11 +35,15 @@ def chunk_errors(
     swap: bool,
     batch_size: int = 32,
     drop_instruction: bool = False,
-) -> np.ndarray:
-    """Mean squared error (raw action units) of each sample's executed chunk."""
+    noise_seed: int = 0,
+    with_actions: bool = False,
+):
+    """Squared error (raw action units) of each sample's executed chunk, averaged over its steps:
+    (N, action_dim). `noise_seed` picks another draw of the diffusion noise (0: the screen's draw);
+    `with_actions` also returns the sampled chunks (N, n_action_steps, action_dim)."""
     cfg = policy.cfg
     start = cfg.n_obs_steps - 1
-    errors = []
+    errors, actions = [], []
     for i in range(0, len(indices), batch_size):
         batch = dataset.get_batch(list(indices[i : i + batch_size]))
         if drop_instruction:  # the policy's learned no-instruction vector: the trace alone
@@ -45,25 +52,58 @@ def chunk_errors(
             order = torch.roll(torch.arange(len(batch[TRACE])), 1)
             batch = {**batch, TRACE: batch[TRACE][order], TRACE_VALID: batch[TRACE_VALID][order]}
         target = batch[ACTION][:, start : start + cfg.n_action_steps]
-        torch.manual_seed(i)  # the same diffusion noise for the true and the swapped pass
+        # the same diffusion noise for the true and the swapped pass
+        torch.manual_seed(i + 1_000_003 * noise_seed)
         with torch.inference_mode():
             pred = policy.predict_action_chunk(batch)
-        errors.append((pred - target).square().mean(dim=(1, 2)).numpy())
-    return np.concatenate(errors)
+        errors.append((pred - target).square().mean(dim=1).numpy())
+        actions.append(pred.numpy())
+    errors = np.concatenate(errors)
+    return (errors, np.concatenate(actions)) if with_actions else errors
 
 
-def _scores(policy, dataset, idx: np.ndarray, drop_instruction: bool) -> dict[str, Any]:
+def _rounded(values) -> list[float]:
+    return [float(f"{e:.4g}") for e in values]
+
+
+def _scores(
+    policy, dataset, idx: np.ndarray, drop_instruction: bool, spread: bool = False
+) -> dict[str, Any]:
     """Action MSE with the own trace and, for a trace policy, with a swapped one, and their ratio;
-    the per-frame errors too, so that `screen` can put intervals on the ratios."""
-    own_err = chunk_errors(policy, dataset, idx, False, drop_instruction=drop_instruction)
+    the per-frame errors too, so that `screen` can put intervals on the ratios; the own-trace
+    error per action dimension; with `spread`, the sampler's own variance (half the mean squared
+    difference of two draws of the diffusion noise): the part of the error no condition can remove
+    unless it makes the policy surer."""
+    own_dims, own_actions = chunk_errors(
+        policy, dataset, idx, False, drop_instruction=drop_instruction, with_actions=True
+    )
+    own_err = own_dims.mean(axis=1)
     own = float(own_err.mean())
     scores: dict[str, Any] = {"mse_true_trace": own}
     if policy.cfg.trace_mode != "none":
-        other = chunk_errors(policy, dataset, idx, True, drop_instruction=drop_instruction)
+        other = chunk_errors(policy, dataset, idx, True, drop_instruction=drop_instruction).mean(
+            axis=1
+        )
         scores["mse_swapped_trace"] = float(other.mean())
         scores["swapped_over_true"] = scores["mse_swapped_trace"] / own
-        scores["frame_mse_swapped_trace"] = [float(f"{e:.4g}") for e in other]
-    scores["frame_mse_true_trace"] = [float(f"{e:.4g}") for e in own_err]
+        scores["frame_mse_swapped_trace"] = _rounded(other)
+    scores["frame_mse_true_trace"] = _rounded(own_err)
+    per_dim = _rounded(own_dims.mean(axis=0))
+    names = (
+        ACTION_DIMS if len(per_dim) == len(ACTION_DIMS) else [f"a{i}" for i in range(len(per_dim))]
+    )
+    scores["mse_by_dim_true_trace"] = dict(zip(names, per_dim, strict=True))
+    if spread:
+        _, again = chunk_errors(
+            policy,
+            dataset,
+            idx,
+            False,
+            drop_instruction=drop_instruction,
+            noise_seed=1,
+            with_actions=True,
+        )
+        scores["sample_spread"] = float(np.square(own_actions - again).mean() / 2)
     return scores
 
 
@@ -98,9 +138,11 @@ def trace_use(
     samples: int = 256,
     seed: int = 0,
     guidance: Sequence[float] = (),
+    spread: bool = False,
 ) -> dict[str, dict]:
     """Scores per checkpoint; `guidance` also scores each policy trained with trace dropout sampled
-    with those trace guidance weights (a sampling setting: the weights are the same)."""
+    with those trace guidance weights (a sampling setting: the weights are the same); `spread` also
+    measures each policy's sampling variance (one more pass)."""
     from tracepolicy.training.checkpoint import load_policy, read_checkpoint_config
     from tracepolicy.training.dataset import DemoDataset
 
@@ -131,8 +173,16 @@ def trace_use(
         rng = np.random.default_rng(seed)
         idx = rng.choice(len(dataset), size=min(samples, len(dataset)), replace=False)
         # The frames (dataset indices) scored: equal lists let `screen` pair two checkpoints.
-        row = {"trace_mode": cfg.trace_mode, "samples": int(len(idx)), "frames": idx.tolist()}
-        row.update(_scores(policy, dataset, idx, drop_instruction=False))
+        # The demo of each frame: frames of one demo are alike, so `screen` resamples whole demos.
+        demos = dataset.episode_of_frame[idx]
+        row = {
+            "trace_mode": cfg.trace_mode,
+            "samples": int(len(idx)),
+            "demos": int(len(np.unique(demos))),
+            "frames": idx.tolist(),
+            "frame_demos": demos.tolist(),
+        }
+        row.update(_scores(policy, dataset, idx, drop_instruction=False, spread=spread))
         if getattr(policy, "no_instruction", None) is not None:  # trained with language dropout
             row["no_instruction"] = _scores(policy, dataset, idx, drop_instruction=True)
         # Guidance needs the no-trace model that trace dropout trains; other policies are skipped.
@@ -141,30 +191,51 @@ def trace_use(
             row["guidance"] = {}
             for w in guidance:
                 cfg.trace_guidance = float(w)
-                row["guidance"][str(float(w))] = _scores(policy, dataset, idx, False)
+                row["guidance"][str(float(w))] = _scores(policy, dataset, idx, False, spread)
             cfg.trace_guidance = trained_with
         out[str(ckpt)] = row
     return out
 
 
+def _variants(ckpt: str, r: dict) -> list[tuple[str, dict]]:
+    """A checkpoint's scored variants: as trained, without the instruction, at each guidance weight."""
+    rows = [(ckpt, r), (f"{ckpt}, no instruction", r.get("no_instruction"))]
+    rows += [(f"{ckpt}, guidance {w}", g) for w, g in r.get("guidance", {}).items()]
+    return [(name, scores) for name, scores in rows if scores is not None]
+
+
 def markdown(result: dict[str, dict]) -> str:
     lines = [
-        "| checkpoint | trace | samples | action MSE, own trace | action MSE, swapped trace | ratio |",
-        "| --- | --- | ---: | ---: | ---: | ---: |",
+        "| checkpoint | trace | samples | action MSE, own trace | action MSE, swapped trace | ratio "
+        "| sampling spread |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     for ckpt, r in result.items():
-        # The second row: the same, with the instruction replaced by "no instruction".
-        rows = [(ckpt, r), (f"{ckpt}, no instruction", r.get("no_instruction"))]
-        rows += [(f"{ckpt}, guidance {w}", g) for w, g in r.get("guidance", {}).items()]
-        for name, scores in rows:
-            if scores is None:
-                continue
+        for name, scores in _variants(ckpt, r):
             swapped = f"{scores['mse_swapped_trace']:.5f}" if "mse_swapped_trace" in scores else "-"
             ratio = f"{scores['swapped_over_true']:.3f}" if "swapped_over_true" in scores else "-"
+            spread = f"{scores['sample_spread']:.5f}" if "sample_spread" in scores else "-"
             lines.append(
                 f"| {name} | {r['trace_mode']} | {r['samples']} | {scores['mse_true_trace']:.5f} "
-                f"| {swapped} | {ratio} |"
+                f"| {swapped} | {ratio} | {spread} |"
             )
+    by_dim = [
+        (name, s["mse_by_dim_true_trace"])
+        for ckpt, r in result.items()
+        for name, s in _variants(ckpt, r)
+        if "mse_by_dim_true_trace" in s
+    ]
+    if by_dim:
+        names = list(by_dim[0][1])
+        lines += [
+            "",
+            "Own-trace action MSE by action dimension (the mean of these is the MSE above):",
+            "",
+            "| checkpoint | " + " | ".join(names) + " |",
+            "| --- |" + " ---: |" * len(names),
+        ]
+        for name, dims in by_dim:
+            lines.append(f"| {name} | " + " | ".join(f"{v:.5f}" for v in dims.values()) + " |")
     return "\n".join(lines)
 
 
@@ -185,15 +256,39 @@ BOOTSTRAP_RESAMPLES = 2000
 
 
 def ratio_interval(
-    numerator: Sequence[float], denominator: Sequence[float], paired: bool, seed: int = 0
+    numerator: Sequence[float],
+    denominator: Sequence[float],
+    paired: bool,
+    seed: int = 0,
+    clusters: tuple[Sequence[int], Sequence[int]] | None = None,
 ) -> list[float]:
-    """95% percentile-bootstrap interval of mean(numerator) / mean(denominator) over frames:
-    resampled jointly when both are errors on the same frames, independently otherwise."""
+    """95% percentile-bootstrap interval of mean(numerator) / mean(denominator): resampled jointly
+    when both are errors on the same frames, independently otherwise. With `clusters` (the demo of
+    each numerator and each denominator frame) whole demos are resampled, not frames: consecutive
+    frames of one demo are alike, and a frame bootstrap then understates the spread."""
     num, den = np.asarray(numerator, dtype=float), np.asarray(denominator, dtype=float)
     rng = np.random.default_rng(seed)
-    i = rng.integers(0, len(num), size=(BOOTSTRAP_RESAMPLES, len(num)))
-    j = i if paired else rng.integers(0, len(den), size=(BOOTSTRAP_RESAMPLES, len(den)))
-    ratios = num[i].mean(axis=1) / den[j].mean(axis=1)
+    if clusters is None:
+        i = rng.integers(0, len(num), size=(BOOTSTRAP_RESAMPLES, len(num)))
+        j = i if paired else rng.integers(0, len(den), size=(BOOTSTRAP_RESAMPLES, len(den)))
+        ratios = num[i].mean(axis=1) / den[j].mean(axis=1)
+    else:
+
+        def demo_sums(values: np.ndarray, demos: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+            _, inverse = np.unique(np.asarray(demos), return_inverse=True)
+            return np.bincount(inverse, weights=values), np.bincount(inverse).astype(float)
+
+        (num_sum, num_n), (den_sum, den_n) = (
+            demo_sums(num, clusters[0]),
+            demo_sums(den, clusters[1]),
+        )
+
+        def resampled_means(sums: np.ndarray, counts: np.ndarray, pick: np.ndarray) -> np.ndarray:
+            return sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
+
+        i = rng.integers(0, len(num_sum), size=(BOOTSTRAP_RESAMPLES, len(num_sum)))
+        j = i if paired else rng.integers(0, len(den_sum), size=(BOOTSTRAP_RESAMPLES, len(den_sum)))
+        ratios = resampled_means(num_sum, num_n, i) / resampled_means(den_sum, den_n, j)
     return [float(np.percentile(ratios, 2.5)), float(np.percentile(ratios, 97.5))]
 
 
@@ -224,6 +319,9 @@ def screen(result: dict[str, dict], baseline: str) -> list[dict]:
             )
         base_mse = base["mse_true_trace"]
         paired = r.get("frames") is not None and r.get("frames") == base.get("frames")
+        # Demo-level resampling where both files name each frame's demo (older files: frames).
+        own_demos, base_demos = r.get("frame_demos"), base.get("frame_demos")
+        by_demo = own_demos is not None and base_demos is not None
         variants = [("", r)] + [(f"guidance {w}", g) for w, g in r.get("guidance", {}).items()]
         for variant, s in variants:
             ratio = s.get("swapped_over_true")
@@ -239,13 +337,21 @@ def screen(result: dict[str, dict], baseline: str) -> list[dict]:
                     "mse_own": s["mse_true_trace"],
                     "mse_swapped": s.get("mse_swapped_trace"),
                     "ratio": ratio,
-                    "ratio_ci95": ratio_interval(swapped_f, own_f, paired=True)
+                    "ratio_ci95": ratio_interval(
+                        swapped_f,
+                        own_f,
+                        paired=True,
+                        clusters=(own_demos, own_demos) if own_demos is not None else None,
+                    )
                     if swapped_f and own_f
                     else None,
                     "mse_vs_baseline": vs_base,
-                    "mse_vs_baseline_ci95": ratio_interval(own_f, base_f, paired)
+                    "mse_vs_baseline_ci95": ratio_interval(
+                        own_f, base_f, paired, clusters=(own_demos, base_demos) if by_demo else None
+                    )
                     if own_f and base_f
                     else None,
+                    "interval_unit": "demos" if by_demo else "frames",
                     "passes": bool(
                         ratio is not None
                         and ratio >= PASS_RATIO
@@ -278,9 +384,14 @@ def screen_markdown(rows: list[dict]) -> str:
             f"| {r['arm']} |{step} {r['variant'] or 'plain'} | {r['mse_own']:.5f} | {swapped} "
             f"| {ratio} | {vs_base} | {'yes' if r['passes'] else 'no'} |"
         )
+    units = {r.get("interval_unit", "frames") for r in rows if r.get("mse_vs_baseline_ci95")}
+    unit = " or ".join(
+        {"demos": "the held-out demos (whole demos resampled)", "frames": "the scored frames"}[u]
+        for u in sorted(units)
+    )
     lines.append(
-        "\nIntervals: 95% bootstrap over the scored frames (paired where two checkpoints scored the "
-        "same frames); an option passes on the point estimates."
+        f"\nIntervals: 95% bootstrap over {unit or 'the scored frames'} (paired where two "
+        "checkpoints scored the same frames); an option passes on the point estimates."
     )
     return "\n".join(lines)
 
