@@ -390,8 +390,8 @@ def screen_markdown(rows: list[dict]) -> str:
         for u in sorted(units)
     )
     lines.append(
-        f"\nIntervals: 95% bootstrap over {unit or 'the scored frames'} (paired where two "
-        "checkpoints scored the same frames); an option passes on the point estimates."
+        f"\nIntervals: 95% bootstrap over {unit or 'the scored frames'}, paired where two "
+        "checkpoints scored the same frames; an option passes on the point estimates."
     )
     return "\n".join(lines)
 
