@@ -267,28 +267,23 @@ def ratio_interval(
     each numerator and each denominator frame) whole demos are resampled, not frames: consecutive
     frames of one demo are alike, and a frame bootstrap then understates the spread."""
     num, den = np.asarray(numerator, dtype=float), np.asarray(denominator, dtype=float)
+    if clusters is None:  # every frame its own cluster: the plain frame bootstrap
+        clusters = (np.arange(len(num)), np.arange(len(den)))
+
+    def cluster_sums(values: np.ndarray, ids: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        _, inverse = np.unique(np.asarray(ids), return_inverse=True)
+        return np.bincount(inverse, weights=values), np.bincount(inverse).astype(float)
+
+    (num_sum, num_n), (den_sum, den_n) = (
+        cluster_sums(num, clusters[0]),
+        cluster_sums(den, clusters[1]),
+    )
     rng = np.random.default_rng(seed)
-    if clusters is None:
-        i = rng.integers(0, len(num), size=(BOOTSTRAP_RESAMPLES, len(num)))
-        j = i if paired else rng.integers(0, len(den), size=(BOOTSTRAP_RESAMPLES, len(den)))
-        ratios = num[i].mean(axis=1) / den[j].mean(axis=1)
-    else:
-
-        def demo_sums(values: np.ndarray, demos: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-            _, inverse = np.unique(np.asarray(demos), return_inverse=True)
-            return np.bincount(inverse, weights=values), np.bincount(inverse).astype(float)
-
-        (num_sum, num_n), (den_sum, den_n) = (
-            demo_sums(num, clusters[0]),
-            demo_sums(den, clusters[1]),
-        )
-
-        def resampled_means(sums: np.ndarray, counts: np.ndarray, pick: np.ndarray) -> np.ndarray:
-            return sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
-
-        i = rng.integers(0, len(num_sum), size=(BOOTSTRAP_RESAMPLES, len(num_sum)))
-        j = i if paired else rng.integers(0, len(den_sum), size=(BOOTSTRAP_RESAMPLES, len(den_sum)))
-        ratios = resampled_means(num_sum, num_n, i) / resampled_means(den_sum, den_n, j)
+    i = rng.integers(0, len(num_sum), size=(BOOTSTRAP_RESAMPLES, len(num_sum)))
+    j = i if paired else rng.integers(0, len(den_sum), size=(BOOTSTRAP_RESAMPLES, len(den_sum)))
+    ratios = (num_sum[i].sum(axis=1) / num_n[i].sum(axis=1)) / (
+        den_sum[j].sum(axis=1) / den_n[j].sum(axis=1)
+    )
     return [float(np.percentile(ratios, 2.5)), float(np.percentile(ratios, 97.5))]
 
 
