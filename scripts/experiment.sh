@@ -21,6 +21,9 @@
 #   5. closed loop on the same init states and seeds: DP; DP+trace with the oracle planner; DP+trace with
 #      the learned planner
 #   6. the comparison (markdown, JSON, bar chart) in $OUT/compare
+# SEED: the training seed of both arms and of the learned planner (0); the evaluation's episodes (init
+# states and seeds) do not depend on it, so runs of several SEEDs are compared episode for episode
+# (scripts/seeds.sh).
 # DRY_RUN=1 prints the commands of steps 1-6 instead of running them; the checks on the inputs still run.
 #
 # scripts/main.sh runs this with its short defaults; docs/RESULTS.md lists the sizes that were run.
@@ -47,6 +50,7 @@ FIRST_EVAL_INIT=${FIRST_EVAL_INIT:-0}
 PLANNER_STEPS=${PLANNER_STEPS:-1000}
 NUM_ENVS=${NUM_ENVS:-2}
 OUT=${OUT:-runs/main}
+SEED=${SEED:-0}
 EXTRA_SUITES=${EXTRA_SUITES:-}
 case "$LAYOUTS" in
 official) SUFFIX=""; STARTS="init_states=$DEMO_INITS" ;;
@@ -69,7 +73,7 @@ fi
 
 EXTRA="[$(echo $EXTRA_SUITES | tr ' ' ',')]"
 DATA="suite=$SUITE suite.tasks=$TASKS data.demos_per_task=$DEMOS data.render_resolution=64 data.render_profile=fast data.layouts=$LAYOUTS data.extra_suites=$EXTRA"
-TRAIN="$DATA preset=cpu steps=$STEPS batch_size=$BATCH save_every=200 log_every=50 resume=true num_threads=1 $BOTH_ARMS"
+TRAIN="$DATA preset=cpu steps=$STEPS batch_size=$BATCH save_every=200 log_every=50 resume=true num_threads=1 seed=$SEED $BOTH_ARMS"
 EVAL="suite=$SUITE tasks=$TASKS episodes_per_task=$EPISODES first_init_state=$FIRST_EVAL_INIT num_envs=$NUM_ENVS videos_per_task=1"
 
 PLANNER_DATA=()
@@ -111,7 +115,7 @@ wait $dp || { echo "DP training failed: $OUT/train_dp.log" >&2; tail -20 "$OUT/t
 wait $dpt || { echo "DP+trace training failed: $OUT/train_dp_trace.log" >&2; tail -20 "$OUT/train_dp_trace.log" >&2; exit 1; }
 fi
 
-run $PY -m tracepolicy.planners.learned train --data "${PLANNER_DATA[@]}" --out "$OUT/planner" --steps "$PLANNER_STEPS" --threads 2
+run $PY -m tracepolicy.planners.learned train --data "${PLANNER_DATA[@]}" --out "$OUT/planner" --steps "$PLANNER_STEPS" --seed "$SEED" --threads 2
 # One evaluation folder per training length: a rerun with a larger STEPS evaluates the new weights in
 # new folders (eval.py refuses to add episodes of other weights to a folder).
 EV="$OUT/eval_${STEPS}steps"

@@ -80,3 +80,21 @@ def test_demo_init_states_that_are_evaluated_are_refused(tmp_path):
     assert result.returncode != 0
     assert "DEMO_INITS and the evaluation init states overlap at [3, 4]" in result.stderr
     assert commands == []
+
+
+def test_seeds_runs_the_experiment_once_per_seed_and_pools_the_arms(tmp_path):
+    result, commands = dry_run("seeds.sh", tmp_path, SEEDS="0 3", STEPS="40")
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "out"
+    train = [c for c in commands if " train.py " in c]
+    assert len(train) == 4
+    for c, s in zip(train, (0, 0, 3, 3), strict=True):
+        assert f" seed={s} " in c and f"output_dir={out}/seed{s}/train_dp" in c
+    planners = [c for c in commands if " tracepolicy.planners.learned train " in c]
+    assert len(planners) == 2
+    assert all(c.endswith(f"--seed {s} --threads 2") for c, s in zip(planners, (0, 3), strict=True))
+    pooled = commands[-1]
+    assert " tracepolicy.eval seeds " in pooled and pooled.endswith(f"--out {out}/seeds")
+    arms = pooled.split(" --arm ")[1:]
+    assert arms[0].split() == ["DP", f"{out}/seed0/eval_40steps_dp", f"{out}/seed3/eval_40steps_dp"]
+    assert arms[1].split()[0] == "DP+oracle" and arms[2].split()[0] == "DP+learned"

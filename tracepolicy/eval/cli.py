@@ -225,6 +225,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     cv.add_argument("--labels", nargs="+", help="the arm of each run (default: each run's label)")
     cv.add_argument("--out", required=True, help="folder for curve.json/.md/.png")
+    sd = sub.add_parser(
+        "seeds",
+        help="arms trained with several seeds: per-seed rates, spread, intervals over seeds",
+    )
+    sd.add_argument(
+        "--arm",
+        nargs="+",
+        action="append",
+        required=True,
+        metavar=("LABEL", "RUN"),
+        help="an arm's label, then one evaluation folder per training seed; the first arm is the "
+        "baseline",
+    )
+    sd.add_argument("--out", required=True, help="folder for seeds.json/.md")
     r = sub.add_parser(
         "report", help="rebuild summary.json/results.md of a run from its episodes.jsonl"
     )
@@ -294,6 +308,17 @@ def main(argv: list[str] | None = None) -> int:
 
         print(curve_markdown(write_curve(args.runs, args.out, args.labels)))
         print(f"written: {args.out}/curve.md, curve.json, curve.png")
+        return 0
+    if args.command == "seeds":
+        from .seeds import markdown as seeds_markdown
+        from .seeds import write_seed_comparison
+
+        bad = [a[0] for a in args.arm if len(a) < 2]
+        if bad:
+            parser.error(f"--arm {bad[0]}: give the label, then at least one run folder")
+        result = write_seed_comparison([(a[0], a[1:]) for a in args.arm], args.out)
+        print(seeds_markdown(result))
+        print(f"written: {args.out}/seeds.md, seeds.json")
         return 0
     if args.command == "report":
         from tracepolicy.io import read_json
