@@ -36,9 +36,11 @@ tokens_image_requery trace=tokens $RQ
 tokens_image_once trace=tokens"}
 mkdir -p "$OUT"
 DEMOS=${DEMOS:-20}
-# The data settings must match the files (64 px, fast profile: what scripts/experiment.sh makes).
+# The data settings must match the files (fast profile, RES px: 64 is what scripts/experiment.sh makes;
+# RES=128 needs demos generated with resolution=128 and trains every arm on 128 px images).
+RES=${RES:-64}
 TRAIN="suite=libero_goal suite.tasks=$TASKS data.root=$DATA data.generate=false data.demos_per_task=$DEMOS \
-data.render_resolution=64 data.render_profile=fast preset=cpu steps=$STEPS batch_size=$BATCH save_every=250 \
+data.render_resolution=$RES policy.image_size=$RES data.render_profile=fast preset=cpu steps=$STEPS batch_size=$BATCH save_every=250 \
 log_every=50 resume=true num_threads=1"
 SCORE_STEPS=${SCORE_STEPS:-}
 STEP_ARGS=()
