@@ -36,6 +36,10 @@ def _outcomes(run: dict[str, Any]) -> dict[tuple, bool]:
     }
 
 
+def _weights_sha256(run: dict[str, Any]) -> str | None:
+    return (run["summary"]["run"].get("weights") or {}).get("sha256")
+
+
 def _training_seed(run: dict[str, Any]) -> int | None:
     info = run["summary"]["run"]
     config = _checkpoint_config(info.get("checkpoint"), (info.get("weights") or {}).get("step"))
@@ -75,7 +79,7 @@ def seed_comparison(
     for label, runs in loaded.items():
         if not runs:
             raise ConfigError(f"seeds: arm {label!r} has no runs")
-        weights = [(r["summary"]["run"].get("weights") or {}).get("sha256") for r in runs]
+        weights = [_weights_sha256(r) for r in runs]
         twice = sorted({w for w in weights if w and weights.count(w) > 1})
         if twice:  # the same weights twice would pass for two seeds
             raise ConfigError(
@@ -90,10 +94,12 @@ def seed_comparison(
             "init state, seed): " + "; ".join(check["problems"][:3])
         )
     keys = sorted(_outcomes(every[0]))
-    matrix = {
-        label: np.array([[_outcomes(r)[k] for k in keys] for r in runs], dtype=bool)
-        for label, runs in loaded.items()
-    }
+
+    def row(run):
+        outcomes = _outcomes(run)
+        return [outcomes[k] for k in keys]
+
+    matrix = {label: np.array([row(r) for r in runs], dtype=bool) for label, runs in loaded.items()}
     result_arms = {}
     for label, runs in loaded.items():
         m = matrix[label]
@@ -103,7 +109,7 @@ def seed_comparison(
                 {
                     "run": r["path"],
                     "training_seed": _training_seed(r),
-                    "weights_sha256": (r["summary"]["run"].get("weights") or {}).get("sha256"),
+                    "weights_sha256": _weights_sha256(r),
                     **rate_summary(int(row.sum()), row.size),
                 }
                 for r, row in zip(runs, m, strict=True)
@@ -131,19 +137,14 @@ def seed_comparison(
             # Episodes of all seeds pooled as if independent: ignores the seed, shown for reference.
             "pooled_episodes_fisher_p": pooled["fisher_p"],
         }
-    tasks = sorted({(k[0], k[1]) for k in keys})
-    per_task = [
-        {
-            "suite": s,
-            "task_id": t,
-            "arms": {
-                label: rate_summary(int(matrix[label][:, cols].sum()), matrix[label][:, cols].size)
-                for label in labels
-                for cols in [[i for i, k in enumerate(keys) if (k[0], k[1]) == (s, t)]]
-            },
+    per_task = []
+    for suite, task in sorted({k[:2] for k in keys}):
+        cols = [i for i, k in enumerate(keys) if k[:2] == (suite, task)]
+        arms_of_task = {
+            label: rate_summary(int(matrix[label][:, cols].sum()), matrix[label][:, cols].size)
+            for label in labels
         }
-        for s, t in tasks
-    ]
+        per_task.append({"suite": suite, "task_id": task, "arms": arms_of_task})
     return {
         "labels": labels,
         "baseline": base,
