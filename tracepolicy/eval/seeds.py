@@ -95,11 +95,14 @@ def seed_comparison(
         )
     keys = sorted(_outcomes(every[0]))
 
-    def row(run):
+    def outcome_row(run):
         outcomes = _outcomes(run)
         return [outcomes[k] for k in keys]
 
-    matrix = {label: np.array([row(r) for r in runs], dtype=bool) for label, runs in loaded.items()}
+    matrix = {
+        label: np.array([outcome_row(r) for r in runs], dtype=bool)
+        for label, runs in loaded.items()
+    }
     result_arms = {}
     for label, runs in loaded.items():
         m = matrix[label]
