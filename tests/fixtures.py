@@ -79,9 +79,13 @@ def _traces_from_path(path: np.ndarray, requery_every: int | None) -> tuple[np.n
 
 
 def write_sidecar(
-    demo_path: str | os.PathLike, paths: list[np.ndarray], requery_every: int = 15
+    demo_path: str | os.PathLike,
+    paths: list[np.ndarray],
+    requery_every: int = 15,
+    depth: float | None = None,
 ) -> Path:
-    """A trace sidecar in the documented layout for per-demo object paths (normalised, upright)."""
+    """A trace sidecar in the documented layout for per-demo object paths (normalised, upright);
+    with ``depth``, first-point depths too (demo i's: depth + 0.1 i metres at every step)."""
     out = trace_sidecar(demo_path)
     attrs = {
         **sidecar.FORMAT,
@@ -89,6 +93,8 @@ def write_sidecar(
         "source_file": str(demo_path),
         sidecar.ATTR_LABELLER_VERSION: 0,
     }
+    if depth is not None:
+        attrs[sidecar.ATTR_DEPTH] = True
     with sidecar.writer(out, attrs) as f:
         for i, path in enumerate(paths):
             trace_requery, query_requery = _traces_from_path(path, requery_every)
@@ -104,6 +110,8 @@ def write_sidecar(
                 fallback_once=no_fallback,
                 stages=[sidecar.Stage("move", "square", None, 0, len(path))],
             )
+            if depth is not None:
+                labels.depth_requery = labels.depth_once = np.full(len(path), depth + 0.1 * i)
             sidecar.write_group(f, f"demo_{i}", labels)
     return out
 
@@ -118,6 +126,7 @@ def write_tiny_suite(
     convention: str = "upright",
     requery_every: int = 15,
     sidecars: bool = True,
+    depth: float | None = None,
 ) -> list[Path]:
     """Demo files named like the upstream ones (``{task_name}_demo.hdf5``) for the given tasks.
 
@@ -164,7 +173,7 @@ def write_tiny_suite(
             )
         path = write_demo_file(root / f"{spec.name}_demo.hdf5", demos, attrs)
         if sidecars:
-            write_sidecar(path, paths, requery_every)
+            write_sidecar(path, paths, requery_every, depth)
         files.append(path)
     return files
 

@@ -286,3 +286,37 @@ def test_parallel_envs_run_the_same_protocol(tmp_path, dp_arm):
     ]
     assert sorted(c[:2] for c in planner.calls) == [(k, s) for k in range(3) for s in (0, 6, 12)]
     assert summary["suites"][SUITE]["episodes"] == 3
+
+
+def test_a_lifted_trace_policy_gets_the_depth_under_each_new_trace(tmp_path, trace_arm):
+    """Through the vector env's workers too (two envs, two init states)."""
+    from tracepolicy.envs.libero import LiberoEnv
+
+    from tracepolicy.traces import depth_at_point
+
+    policy = ScriptedPolicy(
+        _actions(),
+        cameras=("agentview",),
+        resolution=32,
+        trace_mode="tokens",
+        record=True,
+        trace_depth=True,
+    )
+    settings = _settings(episodes_per_task=2, requery_every=8, num_envs=2)
+    evaluate(policy, LinePlanner(), settings, tmp_path, progress=False)
+    assert len(policy.seen) == 2  # two chunks, both envs in one batch
+    depths = np.stack([b["trace_depth"] for b in policy.seen])  # (chunk, env)
+    env = LiberoEnv(SUITE, TASK, cameras=("agentview",), resolution=32, render_profile="fast")
+    try:
+        first = []
+        for k in (0, 1):
+            env.reset(options={"init_state_id": k})
+            first.append(depth_at_point(env.render_depth("agentview"), [0.5, 0.5]))
+    finally:
+        env.close()
+    # The trace of step 0 starts at the image centre: its depth is each env's first frame's there;
+    # the query at step 8 starts lower in the image, on nearer table, with its own depth.
+    np.testing.assert_allclose(depths[0], first, rtol=1e-5)
+    assert np.isfinite(depths).all() and (depths[1] < depths[0]).all()
+    # A policy that does not lift its trace is given no depth.
+    assert all("trace_depth" not in b for b in trace_arm[1].seen)

@@ -340,3 +340,43 @@ def test_screen_intervals_resample_whole_demos_when_the_frames_name_them():
     assert (by_demo[1] - by_demo[0]) > 2.5 * (by_frame[1] - by_frame[0])
     assert by_demo[0] < new["mse_vs_baseline"] < by_demo[1]
     assert new["ratio_ci95"] == pytest.approx([2.0, 2.0])  # swapped = 2x own on every frame
+
+
+def test_a_lifted_trace_policy_is_scored_with_the_depths_of_its_traces(tmp_path):
+    from tracepolicy.eval.trace_use import chunk_errors
+    from tracepolicy.training.dataset import DemoDataset
+
+    files = write_tiny_suite(tmp_path / "data", tasks=TASKS, demos_per_task=2, size=32, depth=0.9)
+    # A perspective camera 1 m above the table looking down (lifting needs a depth row).
+    camera = [[0.8, 0.0, 0.0, 0.5], [0.0, -0.8, 0.0, 0.5], [0.0, 0.0, -1.0, 1.0]]
+    instructions = [get_task("libero_goal", t).language for t in TASKS]
+    ckpt = _checkpoint(
+        tmp_path / "dp3d",
+        "tokens",
+        trace_frame="gripper3d",
+        trace_late_fusion=True,
+        scene_projections={k: camera for k in instructions},
+    )
+    r = trace_use([ckpt], str(tmp_path / "data"), samples=16)[ckpt]
+    assert np.isfinite([r["mse_true_trace"], r["mse_swapped_trace"]]).all()
+    assert r["mse_swapped_trace"] != r["mse_true_trace"]
+    # The swap hands each sample its neighbour's trace together with the depth it was lifted by.
+    from tracepolicy.training.checkpoint import load_policy
+
+    policy = load_policy(ckpt).eval()
+    data = DemoDataset(files, image_size=policy.cfg.image_size, trace_depth=True, progress=False)
+    pair = np.array([3, len(data) - 1])  # frames of two demos, depths 0.9 and 1.0
+
+    class Rolled:
+        def __init__(self, keys):
+            self.keys = keys
+
+        def get_batch(self, idx):
+            batch = data.get_batch(idx)
+            return {**batch, **{k: batch[k].roll(1, 0) for k in self.keys}}
+
+    swapped = chunk_errors(policy, data, pair, swap=True)
+    rolled = chunk_errors(policy, Rolled(["trace", "trace_valid", "trace_depth"]), pair, swap=False)
+    np.testing.assert_array_equal(swapped, rolled)
+    kept_depth = chunk_errors(policy, Rolled(["trace", "trace_valid"]), pair, swap=False)
+    assert not np.array_equal(swapped, kept_depth)

@@ -125,6 +125,7 @@ def scene(tmp_path_factory):
         },
     )
     out = {"ours": ours, "upstream": upstream, "com_px": com_px, "T1": T1, "T": T, "env": env}
+    out["com_3d"] = {k: np.array(v) for k, v in com.items()}
     fallback = write_demo_file(
         root / "fallback" / f"{name}_demo.hdf5",
         [_button_demo(env)],
@@ -335,3 +336,70 @@ def test_contact_sheet_draws_each_first_frame_with_its_trace(scene, tmp_path):
     x, y = (scene["com_px"][BOWL][0] * 2).astype(int)
     r, g, b = sheet[y, x].astype(int)
     assert b > 150 and r < 100, (r, g, b)
+
+
+def test_depth_labels_hold_the_rendered_depth_under_each_first_point(scene, tmp_path):
+    from tracepolicy.traces import depth_at_point
+
+    env, T1 = scene["env"], scene["T1"]
+    with_depth = tmp_path / "depth.traces.hdf5"
+    label_file(scene["ours"], with_depth, progress=False, env=env, depth=True)
+    plain = tmp_path / "plain.traces.hdf5"
+    label_file(scene["ours"], plain, progress=False, env=env)
+    assert is_current(scene["ours"], with_depth, depth=True) and is_current(
+        scene["ours"], with_depth
+    )
+    assert is_current(scene["ours"], plain) and not is_current(scene["ours"], plain, depth=True)
+    with h5py.File(with_depth, "r") as f, h5py.File(scene["ours"], "r") as demos:
+        assert (
+            f.attrs["first_point_depth"] and "first_depth_requery" not in h5py.File(plain)["demo_0"]
+        )
+        g, states = f["demo_0"], demos["data/demo_0/states"][()]
+        depth, q, traces = (
+            g[k][()] for k in ("first_depth_requery", "query_step_requery", "trace_requery")
+        )
+        once = g["first_depth_once"][()]
+        assert np.isfinite(depth).all() and np.all(once == once[0])
+        for qs in (0, 30, T1 + 15):
+            env.sim.set_state_from_flattened(states[qs])
+            env.sim.forward()
+            expected = depth_at_point(env.render_depth("agentview"), traces[qs, 0])
+            np.testing.assert_allclose(depth[q == qs], expected, rtol=1e-6)
+        # Under the bowl's image position the depth is the bowl's own surface (its inside, seen
+        # from above): within the bowl's size of its centre of mass, not the table or wall behind.
+        env.sim.set_state_from_flattened(states[0])
+        env.sim.forward()
+        model, data = env.sim.model._model, env.sim.data._data
+        com = data.subtree_com[model.body(f"{BOWL}_main").id]
+        gap = env.camera_model("agentview").project(com).depth - depth[0]
+        assert abs(gap) < 0.06, gap
+        assert depth[0] == once[0]
+
+
+def test_lift_error_measures_lifted_labels_against_the_objects_paths(scene, tmp_path, monkeypatch):
+    import shutil
+
+    from tracepolicy.data import lift_error
+    from tracepolicy.data.sidecar import SidecarError
+
+    monkeypatch.setenv("TRACEPOLICY_CACHE", str(tmp_path / "cache"))
+    demo = tmp_path / "demos" / scene["ours"].name
+    demo.parent.mkdir()
+    shutil.copy2(scene["ours"], demo)
+    label_file(demo, progress=False, env=scene["env"])
+    with pytest.raises(SidecarError, match="depth=true"):
+        lift_error.file_errors(demo)
+    label_file(demo, progress=False, env=scene["env"], depth=True)
+    e = lift_error.file_errors(demo)
+    T, T1 = scene["T"], scene["T1"]
+    # every query of both demos follows an object (no gripper fallback here)
+    assert len(e["first_m"]) == 2 * len(np.unique(query_steps(T, 15)))
+    # The first point is lifted by the depth under it: on the object, within its size.
+    assert np.median(e["first_m"]) < 0.05 and max(e["first_m"]) < 0.1
+    # The path measured is the object's own: the bowl's whole carry from the first query.
+    com = scene["com_3d"][BOWL]
+    assert e["travel_m"][0] == pytest.approx(np.linalg.norm(com[T1 - 1] - com[0]), rel=1e-6)
+    assert lift_error.main([f"path={demo}", f"out={tmp_path / 'out'}"]) == 0
+    saved = json.loads((tmp_path / "out" / "lift_error.json").read_text())
+    assert saved["files"][demo.name]["queries"] == len(e["first_m"])
+    assert demo.name in (tmp_path / "out" / "lift_error.md").read_text()

@@ -9,7 +9,13 @@ import torch
 from test_policy_model import INSTRUCTIONS, STATS, make_batch, predict, tiny_config
 
 from tracepolicy.policy import TracePolicy
-from tracepolicy.policy.trace_conditioning import gripper_image_xy, trace_numbers
+from tracepolicy.policy.trace_conditioning import (
+    METRIC_SCALE,
+    gripper_image_xy,
+    lift_trace,
+    lifted_trace_numbers,
+    trace_numbers,
+)
 from tracepolicy.policy.unet import ConditionalUnet1d
 
 # A camera 1 m above the origin looking down: normalised xy = 0.5 + world xy (y flipped by the
@@ -81,6 +87,108 @@ def test_trace_numbers_are_offsets_from_the_newest_gripper_position_and_zero_whe
     assert numbers.shape == (2, 17)
     assert torch.allclose(numbers[0, :16], torch.full((16,), 0.1 * 4.0))
     assert numbers[0, 16] == 1 and torch.all(numbers[1] == 0)
+
+
+def _table_camera(seed=0):
+    """A camera 1.2 m in front of and 1 m above the origin, looking down at it (as agentview
+    looks at the table), at 96 x 128 px."""
+    from tracepolicy.envs.libero.camera import CameraModel
+
+    eye, target = np.array([1.2, 0.1, 1.0]), np.zeros(3)
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    world_to_camera = np.eye(4)
+    world_to_camera[:3, :3] = np.stack([right, down, forward])
+    world_to_camera[:3, 3] = -world_to_camera[:3, :3] @ eye
+    return CameraModel(
+        "cam", np.array([[110.0, 0, 64], [0, 110.0, 48], [0, 0, 1]]), world_to_camera, 96, 128
+    )
+
+
+def test_a_lifted_trace_puts_every_point_on_its_ray_at_the_first_points_depth():
+    cam = _table_camera()
+    rng = np.random.default_rng(1)
+    points = rng.uniform(0.1, 0.9, (8, 2))
+    P = torch.tensor(cam.normalized_projection_matrix)[None]
+    lifted = lift_trace(torch.tensor(points)[None], torch.tensor([1.4]), P)[0].numpy()
+    back = cam.project(lifted)
+    np.testing.assert_allclose(back.normalized(96, 128), points, atol=1e-9)
+    np.testing.assert_allclose(back.depth, 1.4, atol=1e-9)
+    # A path of an object moving at one camera depth comes back exactly, in world coordinates.
+    path = cam.camera_to_world[:3, :3] @ np.c_[rng.uniform(-0.3, 0.3, (8, 2)), np.full(8, 1.5)].T
+    path = path.T + cam.camera_to_world[:3, 3]
+    proj = cam.project(path)
+    lifted = lift_trace(torch.tensor(proj.normalized(96, 128))[None], torch.tensor([1.5]), P)
+    np.testing.assert_allclose(lifted[0].numpy(), path, atol=1e-9)
+
+
+def gripper3d_config(**overrides):
+    # Lifting needs a perspective camera (PROJECTION above has no depth row).
+    table = _table_camera().normalized_projection_matrix.tolist()
+    projections = {k: table for k in INSTRUCTIONS}
+    return gripper_config(
+        **{"trace_frame": "gripper3d", "scene_projections": projections} | overrides
+    )
+
+
+def _depth_batch(cfg, b=2, depth=1.0):
+    batch = make_batch(cfg, b)
+    batch["trace_depth"] = torch.full((b,), depth)
+    return batch
+
+
+def test_a_lifted_trace_is_read_as_metric_offsets_from_the_end_effector():
+    torch.manual_seed(0)
+    cfg = gripper3d_config(trace_late_fusion=True, trace_local_cond=True)
+    policy = TracePolicy(cfg, STATS).eval()
+    assert policy.trace_tokens.point_proj.in_features == 2 + 3 * cfg.n_obs_steps
+    assert cfg.trace_number_dim == 3 * 8 + 1
+    batch = _depth_batch(cfg)
+    base = policy.conditions(batch)
+    # Another depth moves the lifted points, another end effector moves the offsets: both change
+    # what the UNet is given, through the tokens, late fusion and the local condition alike.
+    for changed in (_depth_batch(cfg, depth=1.3), dict(batch, state=batch["state"] + 0.2)):
+        other = policy.conditions(changed)
+        for key in ("late", "local"):
+            assert not torch.allclose(base[key], other[key])
+    # The late numbers are the lifted points minus the newest end-effector position, scaled.
+    points = batch["trace"].float()
+    table = torch.tensor(_table_camera().normalized_projection_matrix).float()
+    lifted = lift_trace(points, batch["trace_depth"], table.expand(2, 3, 4))
+    expected = (lifted - batch["state"][:, -1:, :3]) * METRIC_SCALE
+    torch.testing.assert_close(base["late"][:, :-1], expected.flatten(1))
+
+
+def test_a_lifted_trace_without_a_usable_depth_counts_as_no_trace():
+    torch.manual_seed(0)
+    cfg = gripper3d_config(trace_late_fusion=True)
+    policy = TracePolicy(cfg, STATS).eval()
+    no_depth = _depth_batch(cfg, depth=float("nan"))
+    no_trace = dict(_depth_batch(cfg), trace_valid=torch.zeros(2, dtype=torch.bool))
+    a, b = policy.conditions(no_depth), policy.conditions(no_trace)
+    assert torch.isfinite(a["global"]).all() and torch.equal(a["late"], b["late"])
+    torch.testing.assert_close(a["global"], b["global"])
+    with pytest.raises(KeyError, match="trace_depth"):
+        policy.conditions(make_batch(cfg, 2))
+    numbers = lifted_trace_numbers(
+        torch.ones(2, 8, 3), torch.tensor([True, False]), torch.zeros(2, 2, 3)
+    )
+    assert numbers.shape == (2, 25) and torch.all(numbers[1] == 0) and numbers[0, -1] == 1
+
+
+def test_a_lifted_trace_policy_trains_and_samples_with_guidance():
+    torch.manual_seed(0)
+    cfg = gripper3d_config(trace_late_fusion=True, trace_dropout=0.2, trace_guidance=2.0)
+    policy = TracePolicy(cfg, STATS)
+    batch = _depth_batch(cfg)
+    loss = policy.compute_loss(batch)
+    loss.backward()
+    grads = [p.grad for p in policy.trace_tokens.parameters() if p.grad is not None]
+    assert torch.isfinite(loss) and grads and all(torch.isfinite(g).all() for g in grads)
+    actions = predict(policy.eval(), batch)
+    assert actions.shape[0] == 2 and torch.isfinite(actions).all()
 
 
 def test_late_fusion_drives_only_the_last_two_blocks():

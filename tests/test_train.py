@@ -283,6 +283,28 @@ def test_a_gripper_frame_run_records_each_scene_projection_and_resumes(
         )
 
 
+@pytest.mark.sim
+def test_a_lifted_trace_run_trains_on_first_point_depths_and_names_missing_ones(
+    demo_root, tmp_path, monkeypatch
+):
+    from tracepolicy.data.sidecar import SidecarError
+
+    monkeypatch.setenv("TRACEPOLICY_CACHE", str(tmp_path / "cache"))
+    # Labels without depths: refused by file and key, with the command that adds them.
+    with pytest.raises(SidecarError, match=r"first_depth_requery is missing.*depth=true"):
+        train(_smoke(demo_root, "trace=tokens_gripper3d", "steps=1"), tmp_path / "plain")
+    deep = tmp_path / "demos3d"
+    files = write_tiny_suite(deep, tasks=(0, 1), lengths=(20, 27), size=64, depth=0.9)
+    dataset = DemoDataset(files, image_size=64, requery_every=15, trace_depth=True, progress=False)
+    batch = dataset.get_batch([0, len(dataset) - 1])  # demo 0 of task 0, the last frame of demo 1
+    np.testing.assert_allclose(batch["trace_depth"].numpy(), [0.9, 1.0], rtol=1e-6)
+    assert "trace_depth" not in DemoDataset(files, image_size=64, progress=False).get_batch([0])
+    last = train(_smoke(deep, "trace=tokens_gripper3d", "steps=2"), tmp_path / "run")
+    cfg = load_policy(last).cfg
+    assert cfg.trace_frame == "gripper3d" and cfg.trace_late_fusion and cfg.trace_local_cond
+    assert sorted(cfg.scene_projections) == sorted(cfg.instructions)
+
+
 def test_demo_files_that_do_not_match_the_request_are_refused_in_a_users_folder(
     demo_root, tmp_path
 ):

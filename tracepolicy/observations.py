@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from tracepolicy.batch_keys import INSTRUCTION, STATE, TRACE, TRACE_VALID, image_key
+from tracepolicy.batch_keys import INSTRUCTION, STATE, TRACE, TRACE_DEPTH, TRACE_VALID, image_key
 
 
 class ObsHistory:
@@ -47,12 +47,15 @@ def build_obs_batch(
     instructions: Sequence[str],
     traces: np.ndarray,
     trace_valid: np.ndarray,
+    trace_depth: np.ndarray | None = None,
 ) -> dict:
     per_env = [h.stacked() for h in histories]
     batch = {image_key(c): np.stack([p[0][c] for p in per_env]) for c in histories[0].cameras}
     batch[STATE] = np.stack([p[1] for p in per_env])
     batch[TRACE] = np.asarray(traces, np.float32)
     batch[TRACE_VALID] = np.asarray(trace_valid, bool)
+    if trace_depth is not None:
+        batch[TRACE_DEPTH] = np.asarray(trace_depth, np.float32)
     batch[INSTRUCTION] = list(instructions)
     return batch
 

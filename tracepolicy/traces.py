@@ -190,6 +190,28 @@ def denormalize(points_norm, size: int | Sequence[int]) -> np.ndarray:
     return (pts * np.array([w, h], dtype=np.float64)).astype(np.float32)
 
 
+# Depth read-out window: the nearest surface within this many pixels of the point, so a point on an
+# object's edge reads the object, not the table or wall behind it.
+DEPTH_WINDOW_PX = 1
+
+
+def depth_at_point(depth, point_norm, window: int = DEPTH_WINDOW_PX) -> float:
+    """The depth (metres along the optical axis) at normalised point ``(x, y)`` of an upright
+    ``(H, W)`` depth image: the smallest value in the ``(2 window + 1)`` pixel square around it (clipped
+    to the image). NaN for a non-finite point."""
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be an (H, W) image, got shape {depth.shape}")
+    x, y = (float(v) for v in np.asarray(point_norm, dtype=np.float64).reshape(2))
+    if not (np.isfinite(x) and np.isfinite(y)):
+        return float("nan")
+    h, w = depth.shape
+    col = min(max(int(np.floor(x * w)), 0), w - 1)
+    row = min(max(int(np.floor(y * h)), 0), h - 1)
+    patch = depth[max(row - window, 0) : row + window + 1, max(col - window, 0) : col + window + 1]
+    return float(patch.min())
+
+
 # ---------------------------------------------------------------- drawing
 
 # Time code: start = blue, middle = green/yellow, end = red (a coarse turbo-like ramp).

@@ -1,4 +1,5 @@
-"""``python -m tracepolicy.data <command> key=value ...``: generate, label, label-lerobot, contact-sheet.
+"""``python -m tracepolicy.data <command> key=value ...``: generate, label, label-lerobot, lift-error,
+contact-sheet.
 
 Each command is a ``main(argv)`` of its own module (or ``module:function``); imports are lazy so
 ``--help`` is instant.
@@ -15,6 +16,10 @@ COMMANDS = {
     "label-lerobot": (
         "tracepolicy.training.lerobot_io:label_main",
         "trace labels for a LeRobot dataset from its end-effector path and gripper events",
+    ),
+    "lift-error": (
+        "tracepolicy.data.lift_error",
+        "how far 3-D-lifted trace labels lie from the objects' true paths",
     ),
     "contact-sheet": (
         "tracepolicy.data.contact_sheet",

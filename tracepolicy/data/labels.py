@@ -50,7 +50,7 @@ from tracepolicy.data.sidecar import (
     write_group,
     writer,
 )
-from tracepolicy.traces import N_POINTS, make_trace, normalize
+from tracepolicy.traces import N_POINTS, depth_at_point, make_trace, normalize
 
 # A stage whose object's centre travels less than this (metres, path length) "barely moves": a
 # knob turning in place (its geoms sweep an arc, their centre stays) but not a drawer or a door.
@@ -713,6 +713,31 @@ def check_demo(
 # ---------------------------------------------------------------- files
 
 
+def first_point_depths(env, states: np.ndarray, labels: DemoLabels) -> None:
+    """Fill ``labels.depth_requery`` / ``depth_once``: at each query step q, the agentview depth
+    rendered from ``states[q]`` at the first point of the trace made there (``depth_at_point``), so
+    a trace lifted to 3-D in training is lifted as the live one is (one depth render per query)."""
+    rendered: dict[int, np.ndarray] = {}
+    out = []
+    for traces, q in (
+        (labels.trace_requery, labels.query_step_requery),
+        (labels.trace_once, labels.query_step_once),
+    ):
+        depth = np.full(len(q), np.nan, np.float32)
+        for qs in np.unique(q):
+            rows = np.flatnonzero(q == qs)
+            first = traces[rows[0], 0]
+            if not np.isfinite(first).all():
+                continue
+            if int(qs) not in rendered:
+                env.sim.set_state_from_flattened(states[int(qs)])
+                env.sim.forward()
+                rendered[int(qs)] = env.render_depth(CAMERA)
+            depth[rows] = depth_at_point(rendered[int(qs)], first)
+        out.append(depth)
+    labels.depth_requery, labels.depth_once = out
+
+
 def label_file(
     demo_path,
     sidecar=None,
@@ -722,10 +747,13 @@ def label_file(
     progress: bool = True,
     tol_px: float = 2.0,
     env=None,
+    depth: bool = False,
 ) -> tuple[Path, list[LabelCheck]]:
     """Label every demo of one HDF5 file into its sidecar; skips a sidecar that is up to date and
     resumes an interrupted run. With ``check``, runs ``check_demo`` on every demo (renders).
-    ``env``: a ``LiberoEnv`` of the file's task at its resolution to reuse (else one is built)."""
+    ``env``: a ``LiberoEnv`` of the file's task at its resolution to reuse (else one is built).
+    ``depth``: also render each trace's first-point depth (``first_point_depths``; what
+    policy.trace_frame=gripper3d needs)."""
     from tqdm import tqdm
 
     from tracepolicy.data.hdf5 import ATTR_STAGES, DemoFileReader
@@ -736,13 +764,13 @@ def label_file(
     sidecar = Path(sidecar) if sidecar else trace_sidecar(demo_path)
     if sidecar.resolve() == demo_path.resolve():
         raise LabelError(f"{demo_path}: the sidecar must not be the demo file itself")
-    if not force and not check and is_current(demo_path, sidecar, requery_every):
+    if not force and not check and is_current(demo_path, sidecar, requery_every, depth):
         return sidecar, []
     checks: list[LabelCheck] = []
     with DemoFileReader(demo_path) as reader:
         suite, task_id = task_of_file(reader.data_attrs, demo_path)
         resolution = file_resolution(reader, demo_path)
-        attrs = file_attrs(demo_path, requery_every, resolution, suite, task_id)
+        attrs = file_attrs(demo_path, requery_every, resolution, suite, task_id, depth)
         if force:
             partial_path(sidecar).unlink(missing_ok=True)
         own_env = env is None
@@ -785,6 +813,8 @@ def label_file(
                         raise LabelError(f"{where}: {e}") from e
                     if check:
                         checks += check_demo(env, states, labels, key, tol_px)
+                    if depth:
+                        first_point_depths(env, states, labels)
                     write_group(f, key, labels)
                     f.flush()
         finally:
@@ -806,6 +836,9 @@ class LabelConfig:
     force: bool = False  # relabel even when the sidecar is up to date
     check: bool = False  # also run the checks (renders; slower) and print a summary
     tol_px: float = 2.0
+    depth: bool = (
+        False  # also the first-point depths (one depth render per query; trace_frame=gripper3d)
+    )
 
 
 def demo_files(cfg: LabelConfig) -> list[Path]:
@@ -848,7 +881,7 @@ def main(argv: list[str] | None = None) -> int:
     all_checks = []
     for path in demo_files(cfg):
         sidecar, checks = label_file(
-            path, None, cfg.requery_every, cfg.force, cfg.check, True, cfg.tol_px
+            path, None, cfg.requery_every, cfg.force, cfg.check, True, cfg.tol_px, depth=cfg.depth
         )
         print(f"{path} -> {sidecar}")
         all_checks += checks

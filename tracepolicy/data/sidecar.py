@@ -36,10 +36,16 @@ FORMAT = {"camera": CAMERA, "image_convention": IMAGE_CONVENTION, "coords": COOR
 ATTR_REQUERY_EVERY = "requery_every"
 ATTR_LABELLER_VERSION = "labeller_version"
 ATTR_RESOLUTION = "resolution"
+# Set (True) when the groups also hold the rendered agentview depth at each trace's first point
+# (``label depth=true``; what policy.trace_frame=gripper3d trains on).
+ATTR_DEPTH = "first_point_depth"
 # One group per demo (``demo_i``) or LeRobot episode (``episode_NNNNNN``).
 TRACE_REQUERY, QUERY_STEP_REQUERY = "trace_requery", "query_step_requery"
 TRACE_ONCE, QUERY_STEP_ONCE = "trace_once", "query_step_once"
 STAGE_ID, FALLBACK, FALLBACK_ONCE = "stage_id", "fallback", "fallback_once"
+# (T,) float32 metres: agentview depth at the first point of trace_requery[t] / trace_once[t],
+# rendered at its query step (``depth_at_point``); NaN where the trace is missing
+DEPTH_REQUERY, DEPTH_ONCE = "first_depth_requery", "first_depth_once"
 ATTR_STAGES = "stages"  # JSON list of Stage records
 ATTR_COMPLETE = "complete"  # written last: a group without it is from an interrupted run
 
@@ -71,6 +77,11 @@ def query_steps(num_steps: int, requery_every: int | None) -> np.ndarray:
 def trace_key(requery_every: int | None) -> str:
     """Which label matches a query schedule: one query at t = 0, or one every K steps."""
     return TRACE_ONCE if requery_every is None else TRACE_REQUERY
+
+
+def depth_key(requery_every: int | None) -> str:
+    """The first-point depth of the trace `trace_key` names."""
+    return DEPTH_ONCE if requery_every is None else DEPTH_REQUERY
 
 
 # ---------------------------------------------------------------- records
@@ -143,6 +154,9 @@ class DemoLabels:
     fallback: np.ndarray  # (T,) bool, trace_requery[t] follows the gripper
     fallback_once: np.ndarray  # (T,) bool, same for trace_once
     stages: list[Stage]
+    # (T,) float32 first-point depths of trace_requery / trace_once (``label depth=true``), or None
+    depth_requery: np.ndarray | None = None
+    depth_once: np.ndarray | None = None
     # query step -> (pixel path the trace was made from, fallback?) for the checks
     query_paths: dict[int, tuple[np.ndarray, bool]] = field(default_factory=dict, repr=False)
     # stage -> pixel position where its object comes to rest: at the end of the last stage of an
@@ -190,10 +204,14 @@ def file_resolution(reader, path: Path) -> tuple[int, int]:
     return (128, 128)
 
 
-def file_attrs(path: Path, requery_every: int, resolution, suite: str, task_id: int) -> dict:
-    """The file attrs of the sidecar of demo file ``path`` (format, settings, source identity)."""
+def file_attrs(
+    path: Path, requery_every: int, resolution, suite: str, task_id: int, depth: bool = False
+) -> dict:
+    """The file attrs of the sidecar of demo file ``path`` (format, settings, source identity).
+    ``depth``: the groups hold first-point depths too (absent otherwise, so a sidecar with depths
+    also matches a request without them)."""
     st = path.stat()
-    return {
+    return ({ATTR_DEPTH: True} if depth else {}) | {
         **FORMAT,
         ATTR_REQUERY_EVERY: int(requery_every),
         "source_file": str(path.name),
@@ -222,24 +240,29 @@ def is_complete(f: h5py.File, key: str) -> bool:
     return key in f and bool(f[key].attrs.get(ATTR_COMPLETE, False))
 
 
-def source_attrs(demo_path: Path, requery_every: int) -> tuple[dict, list[str]]:
+def source_attrs(
+    demo_path: Path, requery_every: int, depth: bool = False
+) -> tuple[dict, list[str]]:
     """(the sidecar file attrs for ``demo_path`` at this schedule, the file's demo keys)."""
     with DemoFileReader(demo_path, validate=False) as reader:
         suite, task_id = task_of_file(reader.data_attrs, demo_path)
         resolution = file_resolution(reader, demo_path)
-        attrs = file_attrs(demo_path, requery_every, resolution, suite, task_id)
+        attrs = file_attrs(demo_path, requery_every, resolution, suite, task_id, depth)
         return attrs, list(reader.demo_keys)
 
 
-def is_current(demo_path, sidecar=None, requery_every: int = DEFAULT_REQUERY_EVERY) -> bool:
-    """True when the sidecar exists, was made from this very file with these settings, and is whole."""
+def is_current(
+    demo_path, sidecar=None, requery_every: int = DEFAULT_REQUERY_EVERY, depth: bool = False
+) -> bool:
+    """True when the sidecar exists, was made from this very file with these settings (and, with
+    ``depth``, holds first-point depths), and is whole."""
     from tracepolicy.paths import trace_sidecar
 
     demo_path = Path(demo_path)
     sidecar = Path(sidecar) if sidecar else trace_sidecar(demo_path)
     if not sidecar.is_file():
         return False
-    attrs, keys = source_attrs(demo_path, requery_every)
+    attrs, keys = source_attrs(demo_path, requery_every, depth)
     try:
         with h5py.File(sidecar, "r") as f:
             return attrs_match(f, attrs) and all(is_complete(f, k) for k in keys)
@@ -295,6 +318,9 @@ def write_group(f: h5py.File, key: str, labels: DemoLabels) -> None:
     g.create_dataset(STAGE_ID, data=labels.stage_id.astype(np.int32))
     g.create_dataset(FALLBACK, data=labels.fallback.astype(bool))
     g.create_dataset(FALLBACK_ONCE, data=labels.fallback_once.astype(bool))
+    for name, values in ((DEPTH_REQUERY, labels.depth_requery), (DEPTH_ONCE, labels.depth_once)):
+        if values is not None:
+            g.create_dataset(name, data=np.asarray(values, np.float32))
     g.attrs[ATTR_STAGES] = stages_json(labels.stages)
     g.attrs[ATTR_COMPLETE] = True
 
@@ -338,7 +364,17 @@ def read(f: h5py.File, key: str, name: str, length: int | None = None) -> np.nda
     """Dataset ``key/name`` of an open sidecar; a trace's shape is checked against ``length``."""
     where = f"{f.filename}: {key}/{name}"
     if key not in f or name not in f[key]:
+        if name in (DEPTH_REQUERY, DEPTH_ONCE):
+            raise SidecarError(
+                f"{where} is missing: these labels hold no first-point depths (relabel with "
+                "`python -m tracepolicy.data label path=DEMO_FILE depth=true`)"
+            )
         raise SidecarError(f"{where} is missing")
+    if name in (DEPTH_REQUERY, DEPTH_ONCE):
+        values = f[key][name][()]
+        if length is not None and values.shape != (length,):
+            raise SidecarError(f"{where} has shape {values.shape}; expected ({length},)")
+        return values
     values = f[key][name][()]
     if length is not None and values.shape != (length, TRACE_POINTS, 2):
         raise SidecarError(

@@ -97,6 +97,9 @@ class SerialEnvs:
     def sim_state(self, i: int) -> np.ndarray:
         return np.asarray(self.envs[i].get_sim_state())
 
+    def render_depth(self, i: int, camera: str) -> np.ndarray:
+        return np.asarray(self.envs[i].render_depth(camera))
+
     def planner_env(self, i: int):
         """The env a privileged planner may read (it must not change its state)."""
         return self.envs[i]
@@ -177,6 +180,10 @@ class VectorEnvs:
     def sim_state(self, i: int) -> np.ndarray:
         (state,) = self._call([i], "get_sim_state", [()])
         return np.asarray(state)
+
+    def render_depth(self, i: int, camera: str) -> np.ndarray:
+        (depth,) = self._call([i], "render_depth", [(camera,)])
+        return np.asarray(depth)
 
     def planner_env(self, i: int):
         """Worker envs cannot be handed over: privileged planners read `sim_state` instead."""

@@ -32,6 +32,7 @@ from tracepolicy.errors import ConfigError, OutputExistsError
 from tracepolicy.io import atomic_write_json, read_json
 from tracepolicy.observations import ObsHistory, build_obs_batch
 from tracepolicy.planners import PlanContext, PlanRequest, Trace
+from tracepolicy.traces import depth_at_point
 from tracepolicy.training.checkpoint import read_checkpoint_config
 
 from .envbatch import EnvError, make_envs, state_digest
@@ -402,8 +403,8 @@ class TaskRunner:
             if videos[i]:
                 videos[i].add(first_obs[i], trackers[i].current())
         while any(active):
-            traces, valid = self._held_traces(trackers)
-            batch = build_obs_batch(histories, [instruction] * b, traces, valid)
+            traces, valid, depth = self._held_traces(trackers)
+            batch = build_obs_batch(histories, [instruction] * b, traces, valid, depth)
             if not self.s.instruction:
                 batch[DROP_INSTRUCTION] = np.ones(b, bool)
             chunk = predict_chunk(self.policy, batch)[:, : meta.n_action_steps]
@@ -490,6 +491,7 @@ class TaskRunner:
             TraceSchedule(self.s.requery_every), self.s.on_planner_failure
         )
         tracker.trace_errors = []
+        tracker.first_depth = float("nan")  # of the held trace (trace_depth policies)
         return tracker
 
     def _segments(self, t: int, n: int) -> list[tuple[int, int]]:
@@ -512,14 +514,16 @@ class TaskRunner:
         query_frame = 1 if (z < t + n) else 0
         return max(policy_frames, query_frame)
 
-    def _held_traces(self, trackers) -> tuple[np.ndarray, np.ndarray]:
+    def _held_traces(self, trackers) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         traces = np.zeros((len(trackers), 8, 2), np.float32)
         valid = np.zeros(len(trackers), bool)
         for i, tr in enumerate(trackers):
             cur = tr.current()
             if cur is not None and cur.valid:
                 traces[i], valid[i] = cur.points, True
-        return traces, valid
+        if not self.meta.trace_depth:
+            return traces, valid, None
+        return traces, valid, np.array([tr.first_depth for tr in trackers], np.float32)
 
     def _query(self, envs, trackers, frames, idx, init_ids, step, instruction) -> None:
         if self.planner is None or not idx:
@@ -542,7 +546,12 @@ class TaskRunner:
             requests.append(PlanRequest(frames[i]["images"][PLANNER_CAMERA], instruction, ctx))
         answers = self._safe_batch(requests)
         for i, trace in zip(idx, answers, strict=True):
-            trackers[i].update(step, trace)
+            held = trackers[i].update(step, trace)
+            if self.meta.trace_depth and held is trace:
+                # A new trace: lifted as in training, with the depth under its first point, rendered
+                # from the frame the planner saw (a kept older trace keeps its own depth).
+                depth = envs.render_depth(i, PLANNER_CAMERA)
+                trackers[i].first_depth = depth_at_point(depth, trace.points[0])
             err = trace.meta.get("trace_error_px") if trace.meta else None
             if err is not None:
                 trackers[i].trace_errors.append(float(err))

@@ -3,7 +3,8 @@
 A policy is anything with `predict_action_chunk(obs_batch) -> (B, n, 7)` (and `reset()` if it keeps
 state between chunks), plus the metadata the harness needs to feed it (`policy_meta`). The harness builds the observation batch in
 the dataset's batch layout (ARCHITECTURE.md): `images.{camera} (B, n_obs, H, W, 3) uint8`,
-`state (B, n_obs, 8)`, `trace (B, 8, 2)`, `trace_valid (B,)`, `instruction` (list of str).
+`state (B, n_obs, 8)`, `trace (B, 8, 2)`, `trace_valid (B,)`, `instruction` (list of str), and
+`trace_depth (B,)` for a policy that lifts its trace to 3-D (`trace_depth` in its meta).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ class PolicyMeta:
     n_obs_steps: int
     n_action_steps: int
     trace_mode: str = "none"  # "none" -> the policy ignores traces and no planner is queried
+    # True: each trace comes with the agentview depth rendered at its first point (trace_frame=gripper3d)
+    trace_depth: bool = False
 
     @property
     def uses_trace(self) -> bool:
@@ -47,6 +50,7 @@ def policy_meta(policy) -> PolicyMeta:
         n_obs_steps=int(cfg.n_obs_steps),
         n_action_steps=int(cfg.n_action_steps),
         trace_mode=str(cfg.trace_mode),
+        trace_depth=bool(getattr(cfg, "uses_trace_depth", False)),
     )
 
 
@@ -90,12 +94,13 @@ class ScriptedPolicy:
         n_action_steps: int = 8,
         trace_mode: str = "none",
         record: bool = False,
+        trace_depth: bool = False,
     ):
         self.actions = np.asarray(actions, np.float32).reshape(-1, 7)
         if len(self.actions) == 0:
             raise ValueError("ScriptedPolicy needs at least one action")
         self.meta = PolicyMeta(
-            tuple(cameras), int(resolution), n_obs_steps, n_action_steps, trace_mode
+            tuple(cameras), int(resolution), n_obs_steps, n_action_steps, trace_mode, trace_depth
         )
         self.record = record
         self.seen: list[dict] = []

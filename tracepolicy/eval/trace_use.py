@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from tracepolicy.batch_keys import ACTION, DROP_INSTRUCTION, TRACE, TRACE_VALID
+from tracepolicy.batch_keys import ACTION, DROP_INSTRUCTION, TRACE, TRACE_DEPTH, TRACE_VALID
 from tracepolicy.errors import MissingFileError
 from tracepolicy.io import atomic_write, atomic_write_json
 
@@ -48,9 +48,10 @@ def chunk_errors(
         batch = dataset.get_batch(list(indices[i : i + batch_size]))
         if drop_instruction:  # the policy's learned no-instruction vector: the trace alone
             batch = {**batch, DROP_INSTRUCTION: torch.ones(len(batch[TRACE]), dtype=torch.bool)}
-        if swap:  # every sample gets its neighbour's trace
+        if swap:  # every sample gets its neighbour's trace (with the depth it was lifted by)
             order = torch.roll(torch.arange(len(batch[TRACE])), 1)
-            batch = {**batch, TRACE: batch[TRACE][order], TRACE_VALID: batch[TRACE_VALID][order]}
+            keys = [k for k in (TRACE, TRACE_VALID, TRACE_DEPTH) if k in batch]
+            batch = {**batch, **{k: batch[k][order] for k in keys}}
         target = batch[ACTION][:, start : start + cfg.n_action_steps]
         # the same diffusion noise for the true and the swapped pass
         torch.manual_seed(i + 1_000_003 * noise_seed)
@@ -163,6 +164,7 @@ def trace_use(
                 (read_checkpoint_config(ckpt).get("env") or {}).get("trace_schedule") or {}
             ).get("requery_every"),
             require_traces=cfg.trace_mode != "none",
+            trace_depth=cfg.uses_trace_depth,
         )
         key = tuple(layout.items())
         if key not in datasets:  # checkpoints of one experiment share the frames: load them once

@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 
 TRACE_MODES = ("none", "tokens", "raster", "overlay")
-TRACE_FRAMES = ("image", "gripper")
+TRACE_FRAMES = ("image", "gripper", "gripper3d")
+# The frames that relate the trace to the gripper (they need the scenes' camera projections).
+GRIPPER_FRAMES = ("gripper", "gripper3d")
 LANGUAGE_MODES = ("learned", "sentence", "none")
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
 PREDICTION_TYPES = ("epsilon", "sample")
@@ -61,6 +63,9 @@ class PolicyConfig:
     # "image": the tokens see the 8 normalised points. "gripper": each point also relative to the
     # gripper's image position at every observation step (the state's end-effector position projected
     # with the scene's fixed trace camera, `scene_projections`), the frame the actions live in.
+    # "gripper3d": the trace lifted to 3-D (every point at the depth rendered under its first point,
+    # batch key `trace_depth`) and each point's metric offset
+    # from the state's end effector, in the world frame the end-effector actions move in.
     trace_frame: str = "image"
     # instruction -> the trace camera's (3, 4) normalised projection in that task's scene; filled from
     # the data at training time (tracepolicy.data.scene_camera) and saved with the checkpoint.
@@ -127,7 +132,7 @@ class PolicyConfig:
         reads_numbers = (
             self.trace_mode == "tokens" or self.trace_late_fusion or self.trace_local_cond
         )
-        if self.trace_frame == "gripper" and not reads_numbers:
+        if self.trace_frame in GRIPPER_FRAMES and not reads_numbers:
             fail(
                 "trace_frame",
                 self.trace_frame,
@@ -222,13 +227,24 @@ class PolicyConfig:
 
     @property
     def uses_gripper_frame(self) -> bool:
-        return self.trace_mode != "none" and self.trace_frame == "gripper"
+        """The trace is read relative to the gripper (2-D image offsets or 3-D metric ones)."""
+        return self.trace_mode != "none" and self.trace_frame in GRIPPER_FRAMES
+
+    @property
+    def uses_trace_depth(self) -> bool:
+        """The trace is lifted to 3-D with its first point's depth (batch key `trace_depth`)."""
+        return self.trace_mode != "none" and self.trace_frame == "gripper3d"
+
+    @property
+    def point_dim(self) -> int:
+        """Coordinates of one point in the trace's frame: 3 when lifted, else 2."""
+        return 3 if self.uses_trace_depth else 2
 
     @property
     def trace_number_dim(self) -> int:
         """Length of the raw trace vector (late fusion, local condition): the points in the trace
         frame of the newest observation, plus the validity flag."""
-        return self.trace_points * 2 + 1
+        return self.trace_points * self.point_dim + 1
 
     def camera_channels(self, camera: str) -> int:
         """Input channels of a camera's encoder (raster mode adds channels to the trace camera)."""

@@ -23,6 +23,7 @@ from tracepolicy.batch_keys import (
     INSTRUCTION,
     STATE,
     TRACE,
+    TRACE_DEPTH,
     TRACE_VALID,
     image_key,
 )
@@ -36,6 +37,9 @@ from tracepolicy.policy.trace_conditioning import (
     draw_trace_blobs,
     draw_trace_maps,
     gripper_image_xy,
+    lift_trace,
+    lifted_point_features,
+    lifted_trace_numbers,
     normalised_to_crop_pixels,
     overlay_rgb,
     point_features,
@@ -70,13 +74,14 @@ class TracePolicy(nn.Module):
                 for cam in cfg.cameras
             }
         )
-        point_inputs = 2 + (2 * cfg.n_obs_steps if cfg.uses_gripper_frame else 0)
+        # each point's image position, plus (gripper frames) its offset at every observation step
+        point_inputs = 2 + (cfg.point_dim * cfg.n_obs_steps if cfg.uses_gripper_frame else 0)
         self.trace_tokens = (
             TraceTokenEncoder(cfg.trace_points, cfg.condition_dim, point_inputs)
             if cfg.trace_mode == "tokens"
             else None
         )
-        # The scenes' trace-camera projections, looked up by instruction (gripper frame only).
+        # The scenes' trace-camera projections, looked up by instruction (gripper frames only).
         self._projection_rows = {k: i for i, k in enumerate(cfg.scene_projections)}
         projections = torch.tensor(list(cfg.scene_projections.values()), dtype=torch.float32)
         self.register_buffer(
@@ -205,18 +210,33 @@ class TracePolicy(nn.Module):
         points = torch.where(valid[:, None, None], points, torch.zeros_like(points))
         return torch.nan_to_num(points), valid
 
-    def _gripper_xy(self, batch: Mapping[str, Any], state: Tensor) -> Tensor:
-        """The gripper's normalised image position at every observation step, (B, S, 2)."""
+    def _scene_projections(self, batch: Mapping[str, Any]) -> Tensor:
+        """The trace camera's normalised projection in each sample's scene, (B, 3, 4)."""
         rows = []
         for instruction in batch[INSTRUCTION]:
             if instruction not in self._projection_rows:
                 raise KeyError(
-                    f"trace_frame='gripper': no scene projection for instruction {instruction!r}; "
-                    f"the policy knows {sorted(self._projection_rows)}"
+                    f"trace_frame={self.cfg.trace_frame!r}: no scene projection for instruction "
+                    f"{instruction!r}; the policy knows {sorted(self._projection_rows)}"
                 )
             rows.append(self._projection_rows[instruction])
-        projection = self.scene_projection_table[torch.tensor(rows, device=state.device)]
-        return gripper_image_xy(state[..., :3], projection)
+        return self.scene_projection_table[torch.tensor(rows, device=self.device)]
+
+    def _trace_depth(self, batch: Mapping[str, Any], valid: Tensor) -> tuple[Tensor, Tensor]:
+        """The first-point depths (B,) and the validity flags: a trace without a usable depth (NaN,
+        <= 0) cannot be lifted and counts as no trace; its depth is set to 1 so nothing is NaN."""
+        if TRACE_DEPTH not in batch:
+            raise KeyError(
+                "batch['trace_depth']: missing; trace_frame='gripper3d' lifts the trace with the "
+                "agentview depth at its first point, (B,) metres"
+            )
+        depth = _tensor(batch, TRACE_DEPTH, self.device).float().reshape(-1)
+        if depth.shape[0] != valid.shape[0]:
+            raise ValueError(
+                f"batch['trace_depth']: expected ({valid.shape[0]},), got {tuple(depth.shape)}"
+            )
+        usable = torch.isfinite(depth) & (depth > 0)
+        return torch.where(usable, depth, torch.ones_like(depth)), valid & usable
 
     def conditions(
         self,
@@ -258,10 +278,19 @@ class TracePolicy(nn.Module):
         late = local = None
         if trace is not None:
             points, valid = trace
-            gripper = self._gripper_xy(batch, state) if cfg.uses_gripper_frame else None
+            if cfg.uses_trace_depth:
+                depth, valid = self._trace_depth(batch, valid)
+                lifted = lift_trace(points, depth, self._scene_projections(batch))
+                features = lifted_point_features(points, lifted, state[..., :3])
+                numbers = lifted_trace_numbers(lifted, valid, state[..., :3])
+            else:
+                gripper = None
+                if cfg.uses_gripper_frame:
+                    gripper = gripper_image_xy(state[..., :3], self._scene_projections(batch))
+                features = point_features(points, gripper)
+                numbers = trace_numbers(points, valid, gripper)
             if self.trace_tokens is not None:
-                parts.insert(1, self.trace_tokens(point_features(points, gripper), valid))
-            numbers = trace_numbers(points, valid, gripper)
+                parts.insert(1, self.trace_tokens(features, valid))
             if cfg.trace_late_fusion:
                 late = numbers
             if cfg.trace_local_cond:

@@ -140,6 +140,47 @@ def trace_numbers(points: Tensor, valid: Tensor, gripper_xy: Tensor | None) -> T
     return torch.cat([numbers.flatten(1) * flag, flag], dim=1)
 
 
+# Metric offsets (metres, world frame) are scaled so that a typical reach (~0.2 m) is ~1.
+METRIC_SCALE = 5.0
+
+
+def lift_trace(points: Tensor, first_depth: Tensor, projection: Tensor) -> Tensor:
+    """The trace in 3-D world coordinates, (B, P, 3): every point unprojected at the camera depth
+    rendered under its first point.
+
+    points (B, P, 2) normalised upright xy, first_depth (B,) metres, projection (B, 3, 4) the
+    camera's normalised projection (its last row gives the camera depth, as
+    `CameraModel.normalized_projection_matrix` does). One depth per trace is what a 2-D planner's
+    output adds up to. Measured on the libero_goal oracle traces, one depth for all points puts the
+    trace's end 1-26 cm (median per task) from the object's true end point, where lifting onto the
+    table plane through the first point errs up to 59 cm on paths that rise (a bottle onto its rack,
+    a bowl onto the cabinet).
+    """
+    m, p4 = projection[..., :3], projection[..., 3]
+    m_inv = torch.linalg.inv(m)
+    centre = -torch.einsum("bij,bj->bi", m_inv, p4)  # M C + p4 = 0
+    # X = C + d * ray is the point of camera depth d seen at (x, y): M X + p4 = d (x, y, 1)
+    homogeneous = torch.cat([points, torch.ones_like(points[..., :1])], dim=-1)
+    rays = torch.einsum("bij,bpj->bpi", m_inv, homogeneous)
+    return centre[:, None] + first_depth[:, None, None] * rays
+
+
+def lifted_point_features(points: Tensor, lifted: Tensor, ee_pos: Tensor) -> Tensor:
+    """(B, P, 2) normalised points, (B, P, 3) lifted points, (B, S, 3) end effector ->
+    (B, P, 2 + 3 S): each point's image position and its metric offset from the gripper at every
+    observation step."""
+    offsets = (lifted[:, None] - ee_pos[:, :, None]) * METRIC_SCALE  # (B, S, P, 3)
+    return torch.cat([points * 2.0 - 1.0, offsets.permute(0, 2, 1, 3).flatten(2)], dim=-1)
+
+
+def lifted_trace_numbers(lifted: Tensor, valid: Tensor, ee_pos: Tensor) -> Tensor:
+    """The raw vector of late fusion / local conditioning for a lifted trace: (B, 3 P + 1), the
+    points' metric offsets from the newest end-effector position, then the validity flag."""
+    numbers = (lifted - ee_pos[:, -1:]) * METRIC_SCALE
+    flag = valid.to(lifted.dtype)[:, None]
+    return torch.cat([numbers.flatten(1) * flag, flag], dim=1)
+
+
 def normalised_to_crop_pixels(points: Tensor, image_size: int, offsets_xy: Tensor) -> Tensor:
     """points (N, P, 2) normalised -> pixels of the crop whose top-left corner is offsets_xy (N, 2)."""
     return points * image_size - offsets_xy[:, None, :].to(points.dtype)

@@ -27,6 +27,7 @@ from tracepolicy.batch_keys import (
     INSTRUCTION,
     STATE,
     TRACE,
+    TRACE_DEPTH,
     TRACE_VALID,
     image_key,
 )
@@ -114,6 +115,7 @@ class DemoDataset:
         augmentation: TraceAugmentation | None = None,
         max_demos_per_file: int | None = None,
         progress: bool = True,
+        trace_depth: bool = False,  # also each trace's first-point depth (batch key trace_depth)
     ):
         if not files:
             raise ValueError("DemoDataset: no demo files given")
@@ -128,6 +130,7 @@ class DemoDataset:
         self.layout = SampleLayout(n_obs_steps, horizon)
         self.requery_every = requery_every
         self.trace_key = sidecar.trace_key(requery_every)
+        self.depth_key = sidecar.depth_key(requery_every) if trace_depth else None
         self.augmentation = augmentation or TraceAugmentation()
         self._load(max_demos_per_file, require_traces, progress)
 
@@ -175,6 +178,7 @@ class DemoDataset:
         self.action = np.empty((total, 7), dtype=np.float32)
         self.trace = np.zeros((total, TRACE_POINTS, 2), dtype=np.float32)
         self.trace_valid = np.zeros(total, dtype=bool)
+        self.trace_depth = np.full(total, np.nan, dtype=np.float32) if self.depth_key else None
         self.episode_start = np.empty(total, dtype=np.int64)
         self.episode_length = np.empty(total, dtype=np.int64)
         self.episode_of_frame = np.empty(total, dtype=np.int64)
@@ -201,6 +205,8 @@ class DemoDataset:
                     self.action[sl] = demo.actions
                     if traces is not None:
                         self.trace[sl], self.trace_valid[sl] = self._read_trace(traces, key, length)
+                        if self.depth_key:
+                            self.trace_depth[sl] = sidecar.read(traces, key, self.depth_key, length)
                     self.episode_start[sl] = pos
                     self.episode_length[sl] = length
                     self.episode_of_frame[sl] = len(self.episodes)
@@ -286,6 +292,8 @@ class DemoDataset:
                 INSTRUCTION: [self.episodes[e]["instruction"] for e in self.episode_of_frame[idx]],
             }
         )
+        if self.trace_depth is not None:
+            batch[TRACE_DEPTH] = torch.from_numpy(self.trace_depth[idx])
         return batch
 
     def __getitem__(self, i: int) -> dict:

@@ -104,8 +104,16 @@ class LeRobotLiberoDataset:
         augmentation: TraceAugmentation | None = None,
         image_convention: str = LEROBOT_CONVENTION,
         progress: bool = True,
+        trace_depth: bool = False,
     ):
         from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+        if trace_depth:
+            raise ConfigError(
+                f"LeRobot set {repo_id!r}: policy.trace_frame=gripper3d lifts each trace with the "
+                "depth rendered at its first point, and a LeRobot set holds no simulator states "
+                "to render it from; train it on HDF5 demos (data.source=hdf5)"
+            )
 
         meta = LeRobotDatasetMetadata(repo_id, root=root)
         self.camera_keys = {cam: self._camera_feature(meta, cam) for cam in cameras}

@@ -24,6 +24,7 @@ from tqdm.auto import tqdm
 from tracepolicy.errors import BadFileError, ConfigError, OutputExistsError
 from tracepolicy.io import atomic_write
 from tracepolicy.policy import PolicyConfig, TracePolicy
+from tracepolicy.policy.config import GRIPPER_FRAMES
 from tracepolicy.training.checkpoint import (
     load_training_state,
     read_checkpoint_config,
@@ -237,7 +238,7 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
     # can still be evaluated on the whole suite.
     vocabulary = list(dict.fromkeys([*suite_instructions(cfg), *dataset.instructions]))
     projections = None
-    if cfg.trace.mode != "none" and cfg.policy.get("trace_frame", "image") == "gripper":
+    if cfg.trace.mode != "none" and cfg.policy.get("trace_frame", "image") in GRIPPER_FRAMES:
         projections = suite_scene_projections(cfg, cfg.policy.trace_camera)
     pcfg = policy_config(cfg, vocabulary, projections)
     train_idx, val_idx = split_demos(

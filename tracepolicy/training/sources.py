@@ -113,13 +113,20 @@ def ensure_demo_files(cfg: DictConfig, need_traces: bool) -> list[Path]:
     if need_traces and cfg.data.generate:
         from tracepolicy.data import labels, sidecar
 
-        # label_file skips an up-to-date sidecar and relabels a stale one (another requery_every).
+        # label_file skips an up-to-date sidecar and relabels a stale one (another requery_every,
+        # or no first-point depths where the policy lifts the trace).
         k = requery_every(cfg) or sidecar.DEFAULT_REQUERY_EVERY
+        depth = needs_trace_depth(cfg)
         for f in files:
-            if not sidecar.is_current(f, requery_every=k):
+            if not sidecar.is_current(f, requery_every=k, depth=depth):
                 print(f"labelling traces of {f} ...")
-                labels.label_file(f, requery_every=k, progress=cfg.progress)
+                labels.label_file(f, requery_every=k, progress=cfg.progress, depth=depth)
     return files
+
+
+def needs_trace_depth(cfg: DictConfig) -> bool:
+    """The policy lifts the trace to 3-D: its labels need the first-point depths."""
+    return cfg.trace.mode != "none" and cfg.policy.get("trace_frame", "image") == "gripper3d"
 
 
 def _ensure_suite_files(
@@ -194,6 +201,7 @@ def build_dataset(cfg: DictConfig, rank: int = 0):
         horizon=cfg.policy.horizon,
         requery_every=requery_every(cfg),
         require_traces=need_traces,
+        trace_depth=needs_trace_depth(cfg),
         augmentation=aug,
         progress=cfg.progress and rank == 0,
     )
