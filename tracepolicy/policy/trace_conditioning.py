@@ -151,10 +151,10 @@ def lift_trace(points: Tensor, first_depth: Tensor, projection: Tensor) -> Tenso
     points (B, P, 2) normalised upright xy, first_depth (B,) metres, projection (B, 3, 4) the
     camera's normalised projection (its last row gives the camera depth, as
     `CameraModel.normalized_projection_matrix` does). One depth per trace is what a 2-D planner's
-    output adds up to. Measured on the libero_goal oracle traces, one depth for all points puts the
-    trace's end 1-26 cm (median per task) from the object's true end point, where lifting onto the
-    table plane through the first point errs up to 59 cm on paths that rise (a bottle onto its rack,
-    a bowl onto the cabinet).
+    output adds up to. On libero_goal's oracle labels this puts the trace's first point 1-6 cm and
+    its end 2-25 cm (medians per task) from the object's true positions, the end worst where the
+    path rises onto the cabinet (`python -m tracepolicy.data lift-error`); lifting onto the table
+    plane through the first point instead was off by up to 59 cm on rising paths.
     """
     m, p4 = projection[..., :3], projection[..., 3]
     m_inv = torch.linalg.inv(m)
