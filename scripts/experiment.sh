@@ -21,6 +21,10 @@
 #   5. closed loop on the same init states and seeds: DP; DP+trace with the oracle planner; DP+trace with
 #      the learned planner
 #   6. the comparison (markdown, JSON, bar chart) in $OUT/compare
+# EVAL_SHARD=N (< EPISODES) evaluates in shards of N init states, all three arms per shard before the next
+# (folders ARM/initAAAtoBBB, which `compare` merges into one arm), and compares after every shard: a run
+# stopped part way still compares the arms on the same episodes. Keep N a multiple of NUM_ENVS for the
+# same diffusion noise as one unsharded run (sampling is seeded per batch of envs).
 # SEED: the training seed of both arms and of the learned planner (0); the evaluation's episodes (init
 # states and seeds) do not depend on it, so runs of several SEEDs are compared episode for episode
 # (scripts/seeds.sh).
@@ -49,9 +53,13 @@ BOTH_ARMS=${BOTH_ARMS:-}
 FIRST_EVAL_INIT=${FIRST_EVAL_INIT:-0}
 PLANNER_STEPS=${PLANNER_STEPS:-1000}
 NUM_ENVS=${NUM_ENVS:-2}
+EVAL_SHARD=${EVAL_SHARD:-$EPISODES}
 OUT=${OUT:-runs/main}
 SEED=${SEED:-0}
 EXTRA_SUITES=${EXTRA_SUITES:-}
+case "$EVAL_SHARD" in
+'' | *[!0-9]* | 0) echo "experiment: EVAL_SHARD=$EVAL_SHARD; expected a number of init states >= 1" >&2; exit 2 ;;
+esac
 case "$LAYOUTS" in
 official) SUFFIX=""; STARTS="init_states=$DEMO_INITS" ;;
 sampled) SUFFIX="-sampled"; STARTS="layout_seeds=$DEMO_SEEDS" ;;
@@ -74,7 +82,6 @@ fi
 EXTRA="[$(echo $EXTRA_SUITES | tr ' ' ',')]"
 DATA="suite=$SUITE suite.tasks=$TASKS data.demos_per_task=$DEMOS data.render_resolution=64 data.render_profile=fast data.layouts=$LAYOUTS data.extra_suites=$EXTRA"
 TRAIN="$DATA preset=cpu steps=$STEPS batch_size=$BATCH save_every=200 log_every=50 resume=true num_threads=1 seed=$SEED $BOTH_ARMS"
-EVAL="suite=$SUITE tasks=$TASKS episodes_per_task=$EPISODES first_init_state=$FIRST_EVAL_INIT num_envs=$NUM_ENVS videos_per_task=1"
 
 PLANNER_DATA=()
 for S in $SUITE $EXTRA_SUITES; do
@@ -119,10 +126,31 @@ run $PY -m tracepolicy.planners.learned train --data "${PLANNER_DATA[@]}" --out 
 # One evaluation folder per training length: a rerun with a larger STEPS evaluates the new weights in
 # new folders (eval.py refuses to add episodes of other weights to a folder).
 EV="$OUT/eval_${STEPS}steps"
-run $PY eval.py checkpoint="$OUT/train_dp" $EVAL label=DP out_dir="${EV}_dp"
-run $PY eval.py checkpoint="$OUT/train_dp_trace" planner=oracle $EVAL label=DP+oracle out_dir="${EV}_dp_trace"
-run $PY eval.py checkpoint="$OUT/train_dp_trace" planner=learned planner.checkpoint="$OUT/planner" $EVAL \
-    label=DP+learned out_dir="${EV}_dp_learned"
-run $PY -m tracepolicy.eval compare "${EV}_dp" "${EV}_dp_trace" "${EV}_dp_learned" \
-    --labels DP DP+oracle DP+learned --out "$OUT/compare"
+# The three arms on init states $1 .. $1+$2-1, into the folders EV_dp$3, EV_dp_trace$3, EV_dp_learned$3.
+evaluate() {
+  local args="suite=$SUITE tasks=$TASKS episodes_per_task=$2 first_init_state=$1 num_envs=$NUM_ENVS"
+  args="$args videos_per_task=$([ "$1" = "$FIRST_EVAL_INIT" ] && echo 1 || echo 0)"
+  run $PY eval.py checkpoint="$OUT/train_dp" $args label=DP out_dir="${EV}_dp$3"
+  run $PY eval.py checkpoint="$OUT/train_dp_trace" planner=oracle $args label=DP+oracle out_dir="${EV}_dp_trace$3"
+  run $PY eval.py checkpoint="$OUT/train_dp_trace" planner=learned planner.checkpoint="$OUT/planner" $args \
+      label=DP+learned out_dir="${EV}_dp_learned$3"
+}
+compare() {
+  run $PY -m tracepolicy.eval compare "${EV}_dp" "${EV}_dp_trace" "${EV}_dp_learned" \
+      --labels DP DP+oracle DP+learned --out "$OUT/compare"
+}
+if [ "$EVAL_SHARD" -ge "$EPISODES" ]; then
+  evaluate "$FIRST_EVAL_INIT" "$EPISODES" ""
+else
+  END=$((FIRST_EVAL_INIT + EPISODES))
+  for ((A = FIRST_EVAL_INIT; A < END; A += EVAL_SHARD)); do
+    N=$((END - A < EVAL_SHARD ? END - A : EVAL_SHARD))
+    evaluate "$A" "$N" "/$(printf 'init%03dto%03d' "$A" $((A + N - 1)))"
+    if [ $((A + N)) -lt "$END" ]; then
+      compare
+      echo "compared the shards up to init state $((A + N - 1)); the next shard starts at $((A + N))"
+    fi
+  done
+fi
+compare
 run cat "$OUT/compare/compare.md"

@@ -98,3 +98,37 @@ def test_seeds_runs_the_experiment_once_per_seed_and_pools_the_arms(tmp_path):
     arms = pooled.split(" --arm ")[1:]
     assert arms[0].split() == ["DP", f"{out}/seed0/eval_40steps_dp", f"{out}/seed3/eval_40steps_dp"]
     assert arms[1].split()[0] == "DP+oracle" and arms[2].split()[0] == "DP+learned"
+
+
+def test_a_sharded_evaluation_runs_every_arm_per_init_state_range_and_compares_each(tmp_path):
+    result, commands = dry_run("experiment.sh", tmp_path, EPISODES="10", EVAL_SHARD="4")
+    assert result.returncode == 0, result.stderr
+    ev = tmp_path / "out" / "eval_800steps"
+    evals = [c for c in commands if " eval.py " in c]
+    shards = [("init000to003", 0, 4), ("init004to007", 4, 4), ("init008to009", 8, 2)]
+    expected = [
+        (f"{ev}_{arm}/{name}", first, n)
+        for name, first, n in shards
+        for arm in ("dp", "dp_trace", "dp_learned")
+    ]
+    got = [
+        (
+            c.split("out_dir=")[1].split()[0],
+            int(c.split("first_init_state=")[1].split()[0]),
+            int(c.split("episodes_per_task=")[1].split()[0]),
+        )
+        for c in evals
+    ]
+    assert got == expected
+    assert ["videos_per_task=1" in c for c in evals] == [True] * 3 + [False] * 6
+    compares = [c for c in commands if " tracepolicy.eval compare " in c]
+    # after the first two shards and at the end, always over the arms' folders of shards
+    assert len(compares) == 3
+    assert all(f" {ev}_dp {ev}_dp_trace {ev}_dp_learned " in c for c in compares)
+
+
+def test_a_shard_size_that_is_not_a_count_is_refused(tmp_path):
+    result, commands = dry_run("experiment.sh", tmp_path, EVAL_SHARD="0")
+    assert result.returncode == 2
+    assert "EVAL_SHARD=0; expected a number of init states >= 1" in result.stderr
+    assert commands == []
