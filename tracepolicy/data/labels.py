@@ -512,10 +512,13 @@ def label_demo(
         stages = detect_stages(track)
         for st in stages:
             st.target = (goal_targets or {}).get(st.object)
-    bodies = [resolve_body(model, st.object) for st in stages]
-    # A stage may name a fixture whose moving part is a movable child (e.g. its drawer).
-    bodies = [_movable_owner(model, b, track) for b in bodies]
-    return label_track(track, camera, stages, bodies, requery_every)
+    return label_track(track, camera, stages, stage_bodies(model, stages, track), requery_every)
+
+
+def stage_bodies(model, stages: list[Stage], track: Track) -> list[int]:
+    """The tracked body each stage's object names. A stage may name a fixture whose moving part is
+    a movable child (e.g. its drawer): that part is the one followed."""
+    return [_movable_owner(model, resolve_body(model, st.object), track) for st in stages]
 
 
 def _movable_owner(model, body: int, track: Track) -> int:

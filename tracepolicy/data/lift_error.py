@@ -53,11 +53,7 @@ def file_errors(demo_path: Path, max_demos: int | None = None) -> dict:
                     camera_pos = env.camera_model(sidecar.CAMERA).camera_to_world[:3, 3]
                     track = labels.replay_track(env.sim, states, camera_pos)
                     stages = sidecar.stages_from_attr(attrs[ATTR_STAGES], len(states), key)
-                    model = env.sim.model._model
-                    bodies = [
-                        labels._movable_owner(model, labels.resolve_body(model, s.object), track)
-                        for s in stages
-                    ]
+                    bodies = labels.stage_bodies(env.sim.model._model, stages, track)
                     for qs in np.unique(q):
                         t = int(np.flatnonzero(q == qs)[0])
                         if fallback[t] or not np.isfinite(depth[t]):
