@@ -139,18 +139,17 @@ compare() {
   run $PY -m tracepolicy.eval compare "${EV}_dp" "${EV}_dp_trace" "${EV}_dp_learned" \
       --labels DP DP+oracle DP+learned --out "$OUT/compare"
 }
-if [ "$EVAL_SHARD" -ge "$EPISODES" ]; then
-  evaluate "$FIRST_EVAL_INIT" "$EPISODES" ""
-else
-  END=$((FIRST_EVAL_INIT + EPISODES))
-  for ((A = FIRST_EVAL_INIT; A < END; A += EVAL_SHARD)); do
-    N=$((END - A < EVAL_SHARD ? END - A : EVAL_SHARD))
-    evaluate "$A" "$N" "/$(printf 'init%03dto%03d' "$A" $((A + N - 1)))"
-    if [ $((A + N)) -lt "$END" ]; then
-      compare
-      echo "compared the shards up to init state $((A + N - 1)); the next shard starts at $((A + N))"
-    fi
-  done
-fi
+END=$((FIRST_EVAL_INIT + EPISODES))
+for ((A = FIRST_EVAL_INIT; A < END; A += EVAL_SHARD)); do
+  N=$((END - A < EVAL_SHARD ? END - A : EVAL_SHARD))
+  # One shard (the default) writes straight into the arms' folders; shards into subfolders of them.
+  SHARD=""
+  if [ "$N" -lt "$EPISODES" ]; then SHARD="/$(printf 'init%03dto%03d' "$A" $((A + N - 1)))"; fi
+  evaluate "$A" "$N" "$SHARD"
+  if [ $((A + N)) -lt "$END" ]; then
+    compare
+    echo "compared the shards up to init state $((A + N - 1)); the next shard starts at $((A + N))"
+  fi
+done
 compare
 run cat "$OUT/compare/compare.md"
