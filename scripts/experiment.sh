@@ -146,9 +146,18 @@ for ((A = FIRST_EVAL_INIT; A < END; A += EVAL_SHARD)); do
   SHARD=""
   if [ "$N" -lt "$EPISODES" ]; then SHARD="/$(printf 'init%03dto%03d' "$A" $((A + N - 1)))"; fi
   evaluate "$A" "$N" "$SHARD"
-  if [ $((A + N)) -lt "$END" ]; then
-    compare
-    echo "compared the shards up to init state $((A + N - 1)); the next shard starts at $((A + N))"
+  B=$((A + N))
+  if [ "$B" -lt "$END" ]; then
+    # A rerun passes shards finished before; when an arm has begun the next one, comparing now would
+    # put its extra episodes beside arms without them: the comparison comes after that shard.
+    M=$((END - B < EVAL_SHARD ? END - B : EVAL_SHARD))
+    NEXT="/$(printf 'init%03dto%03d' "$B" $((B + M - 1)))"
+    if [ -e "${EV}_dp$NEXT" ] || [ -e "${EV}_dp_trace$NEXT" ] || [ -e "${EV}_dp_learned$NEXT" ]; then
+      echo "the shard from init state $B has begun; comparing after it"
+    else
+      compare
+      echo "compared the shards up to init state $((B - 1)); the next shard starts at $B"
+    fi
   fi
 done
 compare

@@ -20,6 +20,7 @@ def _write_run(
     digest="abc",
     half_done=None,  # two goal conditions per task: failures with k in half_done met one of them
     first_init=0,
+    **settings,  # more run settings, e.g. videos_per_task
 ):
     log = EpisodeLog(folder / "episodes.jsonl")
     for task_id, wins in successes_by_task.items():
@@ -54,6 +55,7 @@ def _write_run(
             "requery_every": None,
             "first_init_state": first_init,
             "episodes_per_task": max(len(w) for w in successes_by_task.values()),
+            **settings,
         },
     }
     write_reports(folder, run, log.records())
@@ -295,3 +297,15 @@ def test_an_evaluation_split_by_init_state_range_is_one_arm(tmp_path):
     _write_run(tmp_path / "DP" / "again", "DP", {8: [1, 1]}, first_init=31)
     with pytest.raises(ValueError, match=r"episode \('libero_goal', 8, 31\) is in two shards"):
         load_run(tmp_path / "DP")
+
+
+def test_shards_that_differ_only_in_filming_are_one_arm_and_other_settings_are_not(tmp_path):
+    """A sharded experiment films only its first shard; the seed that samples actions is part of
+    the arm, so shards of different seeds stay refused."""
+    _write_run(tmp_path / "DP" / "a", "DP", {8: [1, 0]}, videos_per_task=1)
+    _write_run(tmp_path / "DP" / "b", "DP", {8: [1, 1]}, first_init=2, videos_per_task=0)
+    assert len(load_run(tmp_path / "DP")["episodes"]) == 4
+    _write_run(tmp_path / "X" / "a", "DP", {8: [1, 0]}, videos_per_task=1)
+    _write_run(tmp_path / "X" / "b", "DP", {8: [1, 1]}, first_init=2, num_envs=2)
+    with pytest.raises(ValueError, match="not a shard of the arm .* differ in settings"):
+        load_run(tmp_path / "X")

@@ -127,6 +127,23 @@ def test_a_sharded_evaluation_runs_every_arm_per_init_state_range_and_compares_e
     assert all(f" {ev}_dp {ev}_dp_trace {ev}_dp_learned " in c for c in compares)
 
 
+def test_a_rerun_compares_only_after_the_shard_an_arm_has_begun(tmp_path):
+    """Shards finished before are passed over; comparing right after them would set the extra
+    episodes of an arm that has begun the next shard beside arms without them."""
+    ev = tmp_path / "out" / "eval_800steps"
+    (tmp_path / "out" / "eval_800steps_dp" / "init004to007").mkdir(parents=True)
+    result, commands = dry_run("experiment.sh", tmp_path, EPISODES="10", EVAL_SHARD="4")
+    assert result.returncode == 0, result.stderr
+    assert "the shard from init state 4 has begun; comparing after it" in result.stdout
+    order = [
+        c.split("out_dir=")[1].split()[0] if " eval.py " in c else "compare"
+        for c in commands
+        if " eval.py " in c or " tracepolicy.eval compare " in c
+    ]
+    assert order.index("compare") == order.index(f"{ev}_dp_learned/init004to007") + 1
+    assert order.count("compare") == 2
+
+
 def test_a_shard_size_that_is_not_a_count_is_refused(tmp_path):
     result, commands = dry_run("experiment.sh", tmp_path, EVAL_SHARD="0")
     assert result.returncode == 2

@@ -42,7 +42,8 @@ PAPER_ROWS = {  # Embodied-R1 appendix, 50 demos per task (success %)
 
 
 # Settings that may differ between the shards of one arm: a multirun over suites or task lists, or
-# one evaluation split by init-state range (e.g. init states 0-24 and 25-49 on two machines).
+# one evaluation split by init-state range (e.g. init states 0-24 and 25-49 on two machines); and
+# how many episodes are filmed, which records frames but changes no action or outcome.
 SHARD_SETTINGS = (
     "suite",
     "tasks",
@@ -50,6 +51,7 @@ SHARD_SETTINGS = (
     "max_episode_steps",
     "first_init_state",
     "episodes_per_task",
+    "videos_per_task",
 )
 
 
