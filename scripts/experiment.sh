@@ -140,18 +140,20 @@ compare() {
       --labels DP DP+oracle DP+learned --out "$OUT/compare"
 }
 END=$((FIRST_EVAL_INIT + EPISODES))
+# The number of init states in the shard that starts at $1, and that shard's folder name.
+shard_size() { echo $((END - $1 < EVAL_SHARD ? END - $1 : EVAL_SHARD)); }
+shard_dir() { printf '/init%03dto%03d' "$1" $(($1 + $(shard_size "$1") - 1)); }
 for ((A = FIRST_EVAL_INIT; A < END; A += EVAL_SHARD)); do
-  N=$((END - A < EVAL_SHARD ? END - A : EVAL_SHARD))
+  N=$(shard_size "$A")
   # One shard (the default) writes straight into the arms' folders; shards into subfolders of them.
   SHARD=""
-  if [ "$N" -lt "$EPISODES" ]; then SHARD="/$(printf 'init%03dto%03d' "$A" $((A + N - 1)))"; fi
+  if [ "$N" -lt "$EPISODES" ]; then SHARD=$(shard_dir "$A"); fi
   evaluate "$A" "$N" "$SHARD"
   B=$((A + N))
   if [ "$B" -lt "$END" ]; then
     # A rerun passes shards finished before; when an arm has begun the next one, comparing now would
     # put its extra episodes beside arms without them: the comparison comes after that shard.
-    M=$((END - B < EVAL_SHARD ? END - B : EVAL_SHARD))
-    NEXT="/$(printf 'init%03dto%03d' "$B" $((B + M - 1)))"
+    NEXT=$(shard_dir "$B")
     if [ -e "${EV}_dp$NEXT" ] || [ -e "${EV}_dp_trace$NEXT" ] || [ -e "${EV}_dp_learned$NEXT" ]; then
       echo "the shard from init state $B has begun; comparing after it"
     else

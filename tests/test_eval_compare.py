@@ -300,8 +300,8 @@ def test_an_evaluation_split_by_init_state_range_is_one_arm(tmp_path):
 
 
 def test_shards_that_differ_only_in_filming_are_one_arm_and_other_settings_are_not(tmp_path):
-    """A sharded experiment films only its first shard; the seed that samples actions is part of
-    the arm, so shards of different seeds stay refused."""
+    """A sharded experiment films only its first shard; the number of envs, which sets how the
+    diffusion noise is drawn, is part of the arm, so shards that differ in it stay refused."""
     _write_run(tmp_path / "DP" / "a", "DP", {8: [1, 0]}, videos_per_task=1)
     _write_run(tmp_path / "DP" / "b", "DP", {8: [1, 1]}, first_init=2, videos_per_task=0)
     assert len(load_run(tmp_path / "DP")["episodes"]) == 4
