@@ -19,6 +19,7 @@ def _write_run(
     seed_offset=0,
     digest="abc",
     half_done=None,  # two goal conditions per task: failures with k in half_done met one of them
+    others=None,  # {init state k: the other tasks of the scene episode k did}; None: not recorded
     first_init=0,
     **settings,  # more run settings, e.g. videos_per_task
 ):
@@ -38,6 +39,7 @@ def _write_run(
                     start_state_sha1=f"{digest}{task_id}{k}",
                     goals_met_max=None if half_done is None else 2 if win else int(k in half_done),
                     goals_total=None if half_done is None else 2,
+                    other_tasks_done=None if others is None else others.get(k, []),
                 )
             )
     run = {
@@ -123,6 +125,29 @@ def test_compare_shows_goal_progress_where_the_logs_record_it(tmp_path):
     md = markdown(result)
     assert "## Goal conditions met" in md and "| libero_goal | 0: task_0 | 35.0 | 75.0 |" in md
     assert "| 35.0 |" in (dp / "results.md").read_text()
+
+
+def test_compare_counts_failures_that_did_another_task_of_the_scene(tmp_path):
+    # DP fails 3 of 4 episodes of task 1, two of them by doing task 8; its success on init state
+    # 0 also did task 8 and is not a wrong task. DP+trace fails one episode, by doing nothing.
+    dp = _write_run(tmp_path / "dp", "DP", {1: [1, 0, 0, 0]}, others={0: [8], 1: [8], 2: [8, 4]})
+    tr = _write_run(tmp_path / "tr", "DP+trace", {1: [1, 1, 1, 0]}, others={})
+    old = _write_run(tmp_path / "old", "old", {1: [1, 1, 0, 0]})  # logs without the record
+    result = compare_runs([dp, tr, old])
+    assert result["wrong_task"]["DP"] == {
+        "episodes": 2,
+        "failures": 3,
+        "reported": 4,
+        "tasks": {"4": 1, "8": 2},
+    }
+    assert result["wrong_task"]["DP+trace"]["episodes"] == 0
+    assert result["wrong_task"]["old"] is None
+    assert result["tasks"][0]["wrong_task"]["DP"]["episodes"] == 2
+    md = markdown(result)
+    assert "## Wrong task done" in md
+    assert "| libero_goal | 1: task_1 | 2 / 3 (4: 1, 8: 2) | 0 / 1 | - |" in md
+    plain = markdown(compare_runs([old, _write_run(tmp_path / "o2", "o2", {1: [1, 0, 0, 0]})]))
+    assert "## Wrong task done" not in plain
 
 
 def test_compare_flags_runs_on_different_episodes(tmp_path):

@@ -96,6 +96,9 @@ def test_protocol_order_and_init_state_sequence(dp_arm):
     # "put the bowl on the plate": one goal condition, not met by moving the empty hand up
     assert all(e["goals_total"] == 1 and e["goals_met_max"] == 0 for e in eps)
     assert summary["tasks"][0]["goal_progress"] == 0.0
+    # nor does it do another task of the kitchen scene (recorded, and empty)
+    assert all(e["other_tasks_done"] == [] for e in eps)
+    assert summary["tasks"][0]["wrong_task"]["episodes"] == 0
     assert len(policy.seen) == 3 * 2  # two chunks per 16-step episode
     # The first frame each episode showed the policy is the settled init state k of a fresh env.
     env = LiberoEnv(SUITE, TASK, cameras=("agentview",), resolution=32, render_profile="fast")

@@ -27,7 +27,13 @@ from robosuite.utils import transform_utils  # noqa: E402
 from tracepolicy.envs.libero import layouts  # noqa: E402
 from tracepolicy.envs.libero.camera import CameraModel, camera_model  # noqa: E402
 from tracepolicy.envs.libero.render import SceneRenderer, get_profile, retry_gl  # noqa: E402
-from tracepolicy.envs.libero.suites import TaskSpec, episode_limit, get_task  # noqa: E402
+from tracepolicy.envs.libero.suites import (  # noqa: E402
+    TaskSpec,
+    episode_limit,
+    get_task,
+    goal_predicates,
+    scene_tasks,
+)
 
 DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
 SETTLE_STEPS = 10
@@ -253,7 +259,7 @@ class LiberoEnv(gym.Env):
             self._raw_obs, _, _, _ = self._env.step(SETTLE_ACTION)
         self._sim_error = self._check_divergence()
         self._t = 0
-        return self._observation(render=True), self._info(success=False)
+        return self._observation(render=True), {**self._info(success=False), **self.goal_progress()}
 
     def _object_qpos_addrs(self) -> tuple[list[int], list[str]]:
         """qpos addresses and names of the free-jointed (movable) objects."""
@@ -467,11 +473,27 @@ class LiberoEnv(gym.Env):
         env = self._env.env
         return [bool(env._eval_predicate(state)) for state in env.parsed_problem["goal_state"]]
 
-    def goal_progress(self) -> dict[str, int]:
+    def scene_tasks_done(self) -> list[int]:
+        """The tasks of this scene (`suites.scene_tasks`, this one included) whose whole goal holds
+        now. A failed episode that completes another task of its scene did the wrong task: what
+        an instruction or a trace is there to prevent."""
+        env, task = self._env.env, self.spec_task
+        return [
+            tid
+            for tid in scene_tasks(task.suite, task.task_id)
+            if all(env._eval_predicate(state) for state in goal_predicates(task.suite, tid))
+        ]
+
+    def goal_progress(self) -> dict:
         """How many goal conditions hold now: partial progress on multi-stage tasks, which a
-        success rate near 0 (small training budgets) does not show."""
+        success rate near 0 (small training budgets) does not show; and which tasks of the scene
+        are done."""
         met = self.goal_conditions()
-        return {"goals_met": sum(met), "goals_total": len(met)}
+        return {
+            "goals_met": sum(met),
+            "goals_total": len(met),
+            "scene_tasks_done": self.scene_tasks_done(),
+        }
 
     def close(self):
         renderer = getattr(self, "_renderer", None)

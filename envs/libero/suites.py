@@ -274,3 +274,31 @@ def counterpart_tasks(from_suite: str, task_ids: list[int], to_suite: str) -> di
             )
         out[int(tid)] = match[0]
     return out
+
+
+_SCENE_BLOCKS = ("regions", "fixtures", "objects", "init")
+
+
+@functools.cache
+def scene_tasks(suite: str, task_id: int) -> tuple[int, ...]:
+    """The tasks of `suite` set in the same scene as `task_id` (itself included): identical BDDL
+    regions, fixtures, objects and initial conditions, only the instruction and goal differ. All
+    ten libero_goal tasks share one scene; libero_10 tasks 0 and 1 another; libero_spatial's tasks
+    each have their own, since the same object names stand at other places."""
+
+    def scene(tid: int) -> tuple[str, ...]:
+        path = get_task(suite, tid).bddl_path
+        return tuple(_bddl_block(path, head) for head in _SCENE_BLOCKS)
+
+    own = scene(task_id)
+    return tuple(t for t in range(n_tasks(suite)) if scene(t) == own)
+
+
+@functools.cache
+def goal_predicates(suite: str, task_id: int) -> tuple[tuple[str, ...], ...]:
+    """The task's BDDL goal as LIBERO's parser reads it: a conjunction of predicates such as
+    ("on", "akita_black_bowl_1", "plate_1"), evaluated by the env's `_eval_predicate`."""
+    from libero.libero.envs.bddl_utils import robosuite_parse_problem
+
+    parsed = robosuite_parse_problem(get_task(suite, task_id).bddl_path)
+    return tuple(tuple(state) for state in parsed["goal_state"])

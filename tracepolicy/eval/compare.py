@@ -14,7 +14,13 @@ from tracepolicy.errors import ConfigError
 from tracepolicy.io import atomic_write, atomic_write_json, read_json
 
 from .report import build_summary
-from .stats import effect_summary, planner_failure_warning, rate_summary, summarize_episodes
+from .stats import (
+    effect_summary,
+    planner_failure_warning,
+    rate_summary,
+    summarize_episodes,
+    wrong_task_summary,
+)
 
 # Column order and names of the Embodied-R1 appendix table.
 SUITE_COLUMNS = [
@@ -321,11 +327,15 @@ def compare_runs(
             "task_name": names[key],
             "arms": {},
             "goal_progress": {},
+            "wrong_task": {},
         }
         for label, r in zip(labels, runs, strict=True):
             t = next((t for t in r["summary"]["tasks"] if (t["suite"], t["task_id"]) == key), None)
             row["arms"][label] = None if t is None else rate_summary(t["successes"], t["episodes"])
             row["goal_progress"][label] = None if t is None else t.get("goal_progress")
+            row["wrong_task"][label] = wrong_task_summary(
+                e for e in r["episodes"] if (e.get("suite"), e.get("task_id")) == key
+            )
         tasks.append(row)
     suites = {}
     for suite in sorted({k[0] for k in task_keys}):
@@ -375,6 +385,9 @@ def compare_runs(
         "average_over_suites": averages,
         "effects": effects,
         "planner": planner,
+        "wrong_task": {
+            label: wrong_task_summary(r["episodes"]) for label, r in zip(labels, runs, strict=True)
+        },
         "arm_info": {label: arm_info(r) for label, r in zip(labels, runs, strict=True)},
         "warnings": warnings,
         "paper": PAPER_ROWS,
@@ -598,7 +611,49 @@ def markdown(result: dict[str, Any]) -> str:
                 + " | ".join("-" if c is None else f"{100 * c:.1f}" for c in cells)
                 + " |"
             )
+    lines += _wrong_task_lines(result)
     return "\n".join(lines) + "\n"
+
+
+def _wrong_task_lines(result: dict[str, Any]) -> list[str]:
+    """Failed episodes that did another task of the scene: what a policy that cannot tell the
+    tasks apart does, and what an instruction or a trace should prevent."""
+    labels, totals = result["labels"], result.get("wrong_task") or {}
+    if not any(totals.get(lb) for lb in labels):
+        return []
+    names = {t["task_id"]: t["task_name"] for t in result["tasks"]}
+
+    def cell(w):
+        if not w:
+            return "-"
+        done = ", ".join(f"{k}: {v}" for k, v in w["tasks"].items())
+        return f"{w['episodes']} / {w['failures']}" + (f" ({done})" if done else "")
+
+    lines = [
+        "",
+        "## Wrong task done (failed episodes that completed another task of their scene)",
+        "",
+        "Per arm: failed episodes whose end state meets the goal of another task of the same scene "
+        "(not met at t = 0) / failed episodes that record it; in brackets, the other task's id: "
+        "episodes.",
+        "",
+        "| suite | task | " + " | ".join(labels) + " |",
+        "|" + " --- |" * (len(labels) + 2),
+    ]
+    for t in result["tasks"]:
+        if any(t.get("wrong_task", {}).get(lb) for lb in labels):
+            lines.append(
+                f"| {t['suite']} | {t['task_id']}: {t['task_name']} | "
+                + " | ".join(cell(t["wrong_task"][lb]) for lb in labels)
+                + " |"
+            )
+    lines.append(
+        "| **all** | | " + " | ".join(f"**{cell(totals.get(lb))}**" for lb in labels) + " |"
+    )
+    ids = sorted({int(k) for w in totals.values() if w for k in w["tasks"]})
+    if ids:
+        lines += ["", "Other tasks: " + "; ".join(f"{i}: {names.get(i, '?')}" for i in ids) + "."]
+    return lines
 
 
 def bar_chart(result: dict[str, Any], path: str | os.PathLike) -> None:

@@ -373,11 +373,16 @@ class TaskRunner:
         t0 = time.perf_counter()
         histories = [ObsHistory(meta.n_obs_steps, meta.cameras) for _ in idx]
         first_obs, env_ids, digests = [], [], []
+        # Tasks of the scene done at t = 0 and at the last chunk end (envs that report them).
+        scene_start: list[set[int] | None] = [None] * b
+        scene_now: list[set[int] | None] = [None] * b
         for i, k in zip(idx, init_ids, strict=True):
             obs, info = envs.reset(i, k, seeds[i])
             histories[i].reset(obs)
             first_obs.append(obs)
             env_ids.append(info.get("init_state_id"))
+            if "scene_tasks_done" in info:
+                scene_start[i] = scene_now[i] = set(info["scene_tasks_done"])
             digests.append(state_digest(envs.sim_state(i)))
         instruction = first_obs[0].get("instruction") or self.spec.language
         videos = [
@@ -436,6 +441,8 @@ class TaskRunner:
                     if "goals_met" in res.info:
                         goals_best[i] = max(goals_best[i] or 0, int(res.info["goals_met"]))
                         goals_total[i] = int(res.info["goals_total"])
+                    if "scene_tasks_done" in res.info:
+                        scene_now[i] = set(res.info["scene_tasks_done"])
                     if res.done:
                         active[i] = False
                         outcome[i] = {
@@ -475,6 +482,7 @@ class TaskRunner:
                     trace_error_px=_mean_trace_error(trackers[i]),
                     goals_met_max=goals_best[i],
                     goals_total=goals_total[i],
+                    other_tasks_done=_other_tasks_done(scene_start[i], scene_now[i], self.task_id),
                     start_state_sha1=digests[i],
                     env_init_state_id=None if env_ids[i] is None else int(env_ids[i]),
                     video=None if video_path is None else str(video_path.relative_to(self.out_dir)),
@@ -566,6 +574,15 @@ class TaskRunner:
 def _mean_trace_error(tracker) -> float | None:
     errs = getattr(tracker, "trace_errors", [])
     return float(np.mean(errs)) if errs else None
+
+
+def _other_tasks_done(
+    start: set[int] | None, end: set[int] | None, task_id: int
+) -> list[int] | None:
+    """The scene's other tasks whose goal holds at the end but did not at t = 0."""
+    if start is None or end is None:
+        return None
+    return sorted(end - start - {task_id})
 
 
 def _seed_policy(seed: int) -> None:

@@ -41,6 +41,9 @@ class EpisodeRecord:
     # Goal conditions (of the BDDL conjunction) holding at once, the most at any chunk end.
     goals_met_max: int | None = None
     goals_total: int | None = None
+    # Other tasks of the same scene whose goal came to hold during the episode (not at t = 0):
+    # a wrong task done. None where the env does not report its scene's tasks.
+    other_tasks_done: list[int] | None = None
     start_state_sha1: str | None = None  # digest of the sim state at t = 0 (after settling)
     env_init_state_id: int | None = None  # what the env itself reported in info["init_state_id"]
     video: str | None = None

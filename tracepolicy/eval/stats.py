@@ -64,6 +64,28 @@ def planner_failure_warning(label: str, summary: dict[str, Any]) -> str | None:
     )
 
 
+def wrong_task_summary(episodes: Iterable[dict[str, Any]]) -> dict[str, Any] | None:
+    """Failed episodes that completed another task of their scene instead (libero_goal's ten tasks
+    share one scene): {"episodes": how many, "failures": failed episodes that report it,
+    "reported": episodes that report it, "tasks": {other task id: episodes}}; None when no episode
+    reports its scene's tasks (logs from before they were recorded, envs without a scene)."""
+    reported = [e for e in episodes if e.get("other_tasks_done") is not None]
+    if not reported:
+        return None
+    failures = [e for e in reported if not e["success"]]
+    wrong = [e for e in failures if e["other_tasks_done"]]
+    tasks: dict[int, int] = {}
+    for e in wrong:
+        for tid in e["other_tasks_done"]:
+            tasks[int(tid)] = tasks.get(int(tid), 0) + 1
+    return {
+        "episodes": len(wrong),
+        "failures": len(failures),
+        "reported": len(reported),
+        "tasks": {str(k): tasks[k] for k in sorted(tasks)},
+    }
+
+
 def summarize_episodes(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
     """Aggregate episode records (see records.EpisodeRecord) of one task or one suite."""
     episodes = list(episodes)
@@ -97,6 +119,7 @@ def summarize_episodes(episodes: Iterable[dict[str, Any]]) -> dict[str, Any]:
                 if with_goals and len(with_goals) == n
                 else None
             ),
+            "wrong_task": wrong_task_summary(episodes),
         }
     )
     return out
