@@ -146,6 +146,9 @@ def test_compare_counts_failures_that_did_another_task_of_the_scene(tmp_path):
     md = markdown(result)
     assert "## Wrong task done" in md
     assert "| libero_goal | 1: task_1 | 2 / 3 (4: 1, 8: 2) | 0 / 1 | - |" in md
+    assert (
+        "Wrong task done (libero_goal): 2 of 3 failed episodes" in (dp / "results.md").read_text()
+    )
     plain = markdown(compare_runs([old, _write_run(tmp_path / "o2", "o2", {1: [1, 0, 0, 0]})]))
     assert "## Wrong task done" not in plain
 

@@ -88,6 +88,15 @@ def markdown_table(summary: dict[str, Any]) -> str:
             f"| {s['planner_queries']} | {_failures(s)} | {s.get('planner_repaired', 0)} "
             f"| {s['sim_errors']} | {s.get('policy_errors', 0)} |"
         )
+    for suite, s in summary["suites"].items():
+        w = s.get("wrong_task")
+        if w:
+            other = ", ".join(f"task {k}: {v}" for k, v in w["tasks"].items())
+            lines += [
+                "",
+                f"Wrong task done ({suite}): {w['episodes']} of {w['failures']} failed episodes "
+                "completed another task of their scene" + (f" ({other})" if other else "") + ".",
+            ]
     warnings = summary.get("warnings") or []
     if warnings:
         lines += ["", *[f"**WARNING: {w}**" for w in warnings]]
