@@ -19,7 +19,6 @@ from .stats import (
     planner_failure_warning,
     rate_summary,
     summarize_episodes,
-    wrong_task_summary,
 )
 
 # Column order and names of the Embodied-R1 appendix table.
@@ -333,9 +332,7 @@ def compare_runs(
             t = next((t for t in r["summary"]["tasks"] if (t["suite"], t["task_id"]) == key), None)
             row["arms"][label] = None if t is None else rate_summary(t["successes"], t["episodes"])
             row["goal_progress"][label] = None if t is None else t.get("goal_progress")
-            row["wrong_task"][label] = wrong_task_summary(
-                e for e in r["episodes"] if (e.get("suite"), e.get("task_id")) == key
-            )
+            row["wrong_task"][label] = None if t is None else t.get("wrong_task")
         tasks.append(row)
     suites = {}
     for suite in sorted({k[0] for k in task_keys}):
@@ -350,14 +347,15 @@ def compare_runs(
             )
             for label, r in zip(labels, runs, strict=True)
         }
-    # Per arm, over all its episodes: how far its traces can be trusted.
-    planner = {}
+    # Per arm, over all its episodes: how far its traces can be trusted, and its wrong tasks.
+    planner, wrong_task = {}, {}
     for label, r in zip(labels, runs, strict=True):
         arm = (
             summarize_episodes(r["episodes"])
             if r["episodes"] and "success" in r["episodes"][0]
             else {}
         )
+        wrong_task[label] = arm.get("wrong_task")
         planner[label] = {
             k: arm.get(k)
             for k in (
@@ -385,9 +383,7 @@ def compare_runs(
         "average_over_suites": averages,
         "effects": effects,
         "planner": planner,
-        "wrong_task": {
-            label: wrong_task_summary(r["episodes"]) for label, r in zip(labels, runs, strict=True)
-        },
+        "wrong_task": wrong_task,
         "arm_info": {label: arm_info(r) for label, r in zip(labels, runs, strict=True)},
         "warnings": warnings,
         "paper": PAPER_ROWS,
@@ -535,9 +531,7 @@ def markdown(result: dict[str, Any]) -> str:
     ]
     for t in result["tasks"]:
         lines.append(
-            f"| {t['suite']} | {t['task_id']}: {t['task_name']} | "
-            + " | ".join(_cell(t["arms"][lb]) for lb in labels)
-            + f" | {_delta(t['arms'], labels)} |"
+            _task_row(t, [*(_cell(t["arms"][lb]) for lb in labels), _delta(t["arms"], labels)])
         )
     for s, arms in result["suites"].items():
         lines.append(
@@ -606,13 +600,16 @@ def markdown(result: dict[str, Any]) -> str:
         ]
         for t in result["tasks"]:
             cells = [t["goal_progress"][lb] for lb in labels]
-            lines.append(
-                f"| {t['suite']} | {t['task_id']}: {t['task_name']} | "
-                + " | ".join("-" if c is None else f"{100 * c:.1f}" for c in cells)
-                + " |"
-            )
+            lines.append(_task_row(t, ["-" if c is None else f"{100 * c:.1f}" for c in cells]))
     lines += _wrong_task_lines(result)
     return "\n".join(lines) + "\n"
+
+
+def _task_row(task: dict[str, Any], cells: list[str]) -> str:
+    """One task's row of a per-task table: suite, id and name, then one cell per arm."""
+    return (
+        f"| {task['suite']} | {task['task_id']}: {task['task_name']} | " + " | ".join(cells) + " |"
+    )
 
 
 def _wrong_task_lines(result: dict[str, Any]) -> list[str]:
@@ -642,11 +639,7 @@ def _wrong_task_lines(result: dict[str, Any]) -> list[str]:
     ]
     for t in result["tasks"]:
         if any(t.get("wrong_task", {}).get(lb) for lb in labels):
-            lines.append(
-                f"| {t['suite']} | {t['task_id']}: {t['task_name']} | "
-                + " | ".join(cell(t["wrong_task"][lb]) for lb in labels)
-                + " |"
-            )
+            lines.append(_task_row(t, [cell(t["wrong_task"][lb]) for lb in labels]))
     lines.append(
         "| **all** | | " + " | ".join(f"**{cell(totals.get(lb))}**" for lb in labels) + " |"
     )
