@@ -21,6 +21,7 @@ def _write_run(
     half_done=None,  # two goal conditions per task: failures with k in half_done met one of them
     others=None,  # {init state k: the other tasks of the scene episode k did}; None: not recorded
     first_init=0,
+    stack=None,  # the software it ran under (tracepolicy.stack); None: not recorded
     **settings,  # more run settings, e.g. videos_per_task
 ):
     log = EpisodeLog(folder / "episodes.jsonl")
@@ -60,6 +61,8 @@ def _write_run(
             **settings,
         },
     }
+    if stack is not None:
+        run["stack"] = stack
     write_reports(folder, run, log.records())
     return folder
 
@@ -337,3 +340,42 @@ def test_shards_that_differ_only_in_filming_are_one_arm_and_other_settings_are_n
     _write_run(tmp_path / "X" / "b", "DP", {8: [1, 1]}, first_init=2, num_envs=2)
     with pytest.raises(ValueError, match="not a shard of the arm .* differ in settings"):
         load_run(tmp_path / "X")
+
+
+def test_compare_shows_the_software_of_the_arms_and_warns_where_it_differs(tmp_path):
+    """The same code and seed compute other numbers under other package versions or CPUs, so a
+    comparison names the stack and warns about arms, shards or resumed runs under different ones;
+    a different commit of this library alone is no warning."""
+    import copy
+
+    from tracepolicy.stack import software_stack
+
+    here = software_stack()
+    other = copy.deepcopy(here)
+    other["packages"]["mujoco"] = "0.0.1"
+    later_code = {**copy.deepcopy(here), "code": "0123456789ab"}
+    dp = _write_run(tmp_path / "dp", "DP", {8: [1, 0]}, stack=here)
+    same = _write_run(tmp_path / "same", "DP+oracle", {8: [1, 1]}, stack=later_code)
+    result = compare_runs([dp, same], ["DP", "DP+oracle"])
+    assert result["warnings"] == [] and result["arm_info"]["DP+oracle"]["stack"] == later_code
+    assert f"Evaluated under: torch {here['packages']['torch']}, " in markdown(result)
+    diff = _write_run(tmp_path / "diff", "DP+oracle", {8: [1, 1]}, stack=other)
+    result = compare_runs([dp, diff], ["DP", "DP+oracle"])
+    mujoco = f"mujoco {here['packages']['mujoco']} vs 0.0.1"
+    assert result["warnings"] == [f"DP+oracle was evaluated under other software than DP: {mujoco}"]
+    assert "**WARNING: DP+oracle was evaluated under other software" in markdown(result)
+    # Shards of one arm under two stacks are still one arm, with a warning.
+    _write_run(tmp_path / "sh" / "a", "DP", {8: [1, 0]}, stack=here)
+    _write_run(tmp_path / "sh" / "b", "DP", {8: [1, 1]}, first_init=2, stack=other)
+    merged = load_run(tmp_path / "sh")
+    assert merged["summary"]["run"]["mixed_stack"] == [mujoco]
+    dp4 = _write_run(tmp_path / "dp4", "DP", {8: [1, 0, 0, 1]}, stack=here)
+    result = compare_runs([dp4, tmp_path / "sh"], ["DP", "DP+sharded"])
+    assert any(
+        w.startswith("DP+sharded: its episodes were evaluated under different") and mujoco in w
+        for w in result["warnings"]
+    )
+    # Records from before stacks were kept compare without a warning and say so nowhere.
+    old = _write_run(tmp_path / "old", "DP+oracle", {8: [1, 1]})
+    result = compare_runs([dp, old], ["DP", "DP+oracle"])
+    assert result["warnings"] == [] and result["arm_info"]["DP+oracle"]["stack"] is None

@@ -3,6 +3,7 @@ init states or tasks that do not exist or were never trained, a second writer in
 and what it counts: planner failures per kind in results and compare."""
 
 import json
+from importlib import metadata
 
 import numpy as np
 import pytest
@@ -133,6 +134,33 @@ def test_a_resumed_evaluation_never_mixes_two_models(tmp_path):
         evaluate(load_policy(run), None, _settings(episodes_per_task=3), out, checkpoint=str(run))
     lines = (out / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 2
+
+
+@pytest.mark.sim
+def test_an_evaluation_records_its_software_and_a_resume_under_other_software_warns(
+    tmp_path, capsys
+):
+    out = tmp_path / "eval"
+    evaluate(_scripted(), None, _settings(), out, progress=False)
+    run = json.loads((out / "run.json").read_text())
+    assert run["stack"]["packages"]["mujoco"] == metadata.version("mujoco")
+    # Resumed under another mujoco: the run goes on (same protocol), and says what differs.
+    run["stack"]["packages"]["mujoco"] = "0.0.1"
+    (out / "run.json").write_text(json.dumps(run))
+    capsys.readouterr()
+    evaluate(_scripted(), None, _settings(episodes_per_task=2), out, progress=False)
+    err = capsys.readouterr().err
+    assert f"mujoco 0.0.1 vs {metadata.version('mujoco')}" in err and str(out) in err
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 2
+    # The folder keeps the stack it started under and records what changed, for compare to warn.
+    for name in ("run.json", "summary.json"):
+        saved = json.loads((out / name).read_text())
+        saved = saved.get("run", saved)
+        assert saved["stack"]["packages"]["mujoco"] == "0.0.1", name
+        assert saved["mixed_stack"] == [f"mujoco 0.0.1 vs {metadata.version('mujoco')}"], name
+    assert (
+        "WARNING: resumed under other software: mujoco 0.0.1 vs" in (out / "results.md").read_text()
+    )
 
 
 def _fake_run(folder, label, failures, queries=100, kind="error", repaired=0):

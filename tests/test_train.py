@@ -1,6 +1,7 @@
 """train.py's hydra configs and the training loop: composition, errors, smoke run, exact resume, NaN guard."""
 
 import json
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -136,6 +137,8 @@ def test_smoke_run_writes_a_run_folder_and_evaluable_checkpoints(demo_root, tmp_
         and env["render_profile"] == "fast"
     )
     assert len(ckpt.policy.cfg.instructions) == 2
+    # The software it was trained under, for compare to set beside the evaluation's.
+    assert ckpt.config["stack"]["packages"]["torch"] == metadata.version("torch")
     assert OmegaConf.load(tmp_path / "run" / "config.yaml").policy.trace_mode == "tokens"
     lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 4

@@ -12,6 +12,7 @@ from typing import Any
 
 from tracepolicy.errors import ConfigError
 from tracepolicy.io import atomic_write, atomic_write_json, read_json
+from tracepolicy.stack import describe_stack, stack_differences
 
 from .report import build_summary
 from .stats import (
@@ -97,8 +98,10 @@ def _merge_shards(folder: Path, shards: list[dict[str, Any]]) -> dict[str, Any]:
     def identity(run):
         info = run["summary"]["run"]
         settings = {k: v for k, v in info["settings"].items() if k not in SHARD_SETTINGS}
-        # trained_on maps each shard's own task ids: shards of other tasks or suites differ there
-        same = {k: v for k, v in info.items() if k not in ("settings", "trained_on")}
+        # trained_on maps each shard's own task ids: shards of other tasks or suites differ there;
+        # the stack may differ (another commit, another machine): a warning, not another arm
+        free = ("settings", "trained_on", "stack", "mixed_stack")
+        same = {k: v for k, v in info.items() if k not in free}
         return {**same, "settings": settings}
 
     ref = identity(shards[0])
@@ -134,6 +137,10 @@ def _merge_shards(folder: Path, shards: list[dict[str, Any]]) -> dict[str, Any]:
         "episodes_per_task": None,
     }
     run["shards"] = [s["path"] for s in shards]
+    # What differs among the arm's episodes: between its shards, and within a resumed shard.
+    infos = [sh["summary"]["run"] for sh in shards]
+    mixed = {d for i in infos[1:] for d in stack_differences(infos[0].get("stack"), i.get("stack"))}
+    run["mixed_stack"] = sorted(mixed.union(*(i.get("mixed_stack") or [] for i in infos)))
     return {"summary": build_summary(run, episodes), "episodes": episodes, "path": str(folder)}
 
 
@@ -161,6 +168,9 @@ def arm_info(run: dict[str, Any]) -> dict[str, Any]:
         "trace_options": None,
         "training": None,
         "checkpoint_found": False,
+        "stack": info.get("stack"),  # evaluated under (tracepolicy.stack); None before it was kept
+        "training_stack": None,  # trained under (the checkpoint's config.json)
+        "mixed_stack": info.get("mixed_stack") or [],  # differences among its episodes
     }
     config = _checkpoint_config(info.get("checkpoint"), weights.get("step"))
     if config is None:
@@ -173,6 +183,7 @@ def arm_info(run: dict[str, Any]) -> dict[str, Any]:
     step = out["step"] if out["step"] is not None else train.get("steps")
     out.update(
         checkpoint_found=True,
+        training_stack=config.get("stack"),
         language=policy.get("language"),
         # A policy without a language input is never given the instruction, whatever the setting.
         instruction=out["instruction"] and policy.get("language") != "none",
@@ -367,7 +378,9 @@ def compare_runs(
                 "policy_errors",
             )
         }
+    infos = {label: arm_info(r) for label, r in zip(labels, runs, strict=True)}
     warnings = [w for lb in labels if (w := planner_failure_warning(lb, planner[lb]))]
+    warnings += stack_warnings(infos)
     effects = _effects(runs, labels, suites, paired=check["identical"])
     averages = {}
     for label in labels:
@@ -384,10 +397,32 @@ def compare_runs(
         "effects": effects,
         "planner": planner,
         "wrong_task": wrong_task,
-        "arm_info": {label: arm_info(r) for label, r in zip(labels, runs, strict=True)},
+        "arm_info": infos,
         "warnings": warnings,
         "paper": PAPER_ROWS,
     }
+
+
+def stack_warnings(infos: dict[str, dict[str, Any]]) -> list[str]:
+    """Arms trained or evaluated under other software than the first arm that records it, and arms
+    whose episodes ran under different software (shards, a resumed run): the same code and seed compute other numbers there
+    (tracepolicy.stack), so part of such a difference may be the stack's."""
+    out = []
+    for key, what in (("training_stack", "trained"), ("stack", "evaluated")):
+        known = [(label, a[key]) for label, a in infos.items() if a.get(key)]
+        for label, stack in known[1:]:
+            if differ := stack_differences(known[0][1], stack):
+                out.append(
+                    f"{label} was {what} under other software than {known[0][0]}: "
+                    + "; ".join(differ)
+                )
+    for label, a in infos.items():
+        if a.get("mixed_stack"):
+            out.append(
+                f"{label}: its episodes were evaluated under different software (shards or a "
+                "resumed run): " + "; ".join(a["mixed_stack"])
+            )
+    return out
 
 
 def _effects(
@@ -498,6 +533,11 @@ def markdown(result: dict[str, Any]) -> str:
                 f"{a.get('planner') or '-'} | {a.get('step') if a.get('step') is not None else '-'} | "
                 f"{'-' if budget is None else f'{budget:,.0f}'} |"
             )
+        # Where every arm agrees (else the warnings above say what differs), the first arm's stack.
+        for key, what in (("training_stack", "Trained"), ("stack", "Evaluated")):
+            stack = next((a[key] for a in result["arm_info"].values() if a.get(key)), None)
+            if stack:
+                lines += ["", f"{what} under: {describe_stack(stack)}."]
     lines += ["", "## Per suite (success %, paper appendix form)", ""]
     present = [(s, n) for s, n in SUITE_COLUMNS if s in result["suites"]]
     present += [(s, s) for s in result["suites"] if s not in dict(SUITE_COLUMNS)]

@@ -32,6 +32,7 @@ from tracepolicy.errors import ConfigError, OutputExistsError
 from tracepolicy.io import atomic_write_json, read_json
 from tracepolicy.observations import ObsHistory, build_obs_batch
 from tracepolicy.planners import PlanContext, PlanRequest, Trace
+from tracepolicy.stack import software_stack, stack_differences
 from tracepolicy.traces import depth_at_point
 from tracepolicy.training.checkpoint import read_checkpoint_config
 
@@ -121,6 +122,11 @@ class RunInfo:
     # The suite the policy was trained on and, when it is not the evaluated one, which trained
     # task each evaluated task stands for: {"suite", "tasks": {evaluated id: trained id}}.
     trained_on: dict[str, Any] | None = None
+    # The software and CPU that started the run (tracepolicy.stack): a resumption under another one
+    # is allowed, with a warning, since what differs is in the numbers rather than in the protocol;
+    # mixed_stack then lists what differs among the folder's episodes, e.g. ["mujoco 3.17.0 vs 3.16.0"].
+    stack: dict[str, Any] | None = None
+    mixed_stack: list[str] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -131,18 +137,28 @@ class RunInfo:
 _RESUME_FREE = {"tasks", "episodes_per_task", "num_envs", "videos_per_task", "device"}
 
 
-def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
+def _check_resume(out_dir: Path, run: dict[str, Any]) -> dict[str, Any]:
+    """Refuse to add episodes to a folder of another evaluation; returns the run as the folder
+    records it (written now for a new folder)."""
     path = out_dir / "run.json"
     if not path.exists():
         atomic_write_json(path, run)
-        return
+        return run
     old = read_json(path)
 
     def comparable(r: dict[str, Any]) -> dict[str, Any]:
         settings = {k: v for k, v in r["settings"].items() if k not in _RESUME_FREE}
         settings.setdefault("instruction", True)  # runs from before the setting existed
         # trained_on follows from the weights (compared above); runs from before it lack it.
-        return {**r, "settings": settings, "extra": {}, "label": None, "trained_on": None}
+        return {
+            **r,
+            "settings": settings,
+            "extra": {},
+            "label": None,
+            "trained_on": None,
+            "stack": None,
+            "mixed_stack": None,
+        }
 
     a, b = comparable(old), comparable(json.loads(json.dumps(run)))
     if a.get("weights") != b.get("weights"):
@@ -169,6 +185,17 @@ def _check_resume(out_dir: Path, run: dict[str, Any]) -> None:
             f"{path}: this output directory holds a different evaluation (differs in {diff}); "
             f"use a new out_dir or delete it to start over"
         )
+    changed = stack_differences(old.get("stack"), run.get("stack"))
+    if changed:
+        print(
+            f"warning: {path} was started under other software ({'; '.join(changed)}); the "
+            "episodes added now may not match the ones it holds (run.json and compare say so)",
+            file=sys.stderr,
+        )
+        old["mixed_stack"] = sorted({*(old.get("mixed_stack") or []), *changed})
+        atomic_write_json(path, old)
+    # The reports describe the folder's episodes: the stack it started under and what changed since.
+    return {**run, "stack": old.get("stack"), "mixed_stack": old.get("mixed_stack") or []}
 
 
 def planner_identity(planner) -> dict[str, Any] | None:
@@ -274,8 +301,9 @@ def _evaluate(policy, planner, settings, out_dir, tasks, checkpoint, label, prog
         label=label,
         weights=weights_identity(policy, checkpoint),
         trained_on=trained_on,
+        stack=software_stack(),
     ).to_dict()
-    _check_resume(out_dir, run)
+    run = _check_resume(out_dir, run)
     log = EpisodeLog(out_dir / "episodes.jsonl")
     ids = settings.init_state_ids()
     todo = sum(1 for t in tasks for k in ids if not log.done(settings.suite, t, k))

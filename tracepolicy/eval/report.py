@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from tracepolicy.io import atomic_write, atomic_write_json
+from tracepolicy.stack import describe_stack
 
 from .stats import planner_failure_warning, summarize_episodes
 
@@ -63,6 +64,7 @@ def markdown_table(summary: dict[str, Any]) -> str:
         f"re-query every: {run['settings']['requery_every'] or 'never'}",
         "",
         *_suites_line(run),
+        *_stack_lines(run),
         "Goal conditions %: per episode, the largest share of the task's BDDL goal conditions that "
         "held at once (checked at every chunk end), averaged over episodes.",
         "",
@@ -116,6 +118,16 @@ def _suites_line(run: dict[str, Any]) -> list[str]:
         )
         line += ")"
     return [line, ""]
+
+
+def _stack_lines(run: dict[str, Any]) -> list[str]:
+    """The software the episodes ran under (tracepolicy.stack), and what changed within them."""
+    if not run.get("stack"):
+        return []
+    lines = [f"evaluated under: {describe_stack(run['stack'])}", ""]
+    if run.get("mixed_stack"):
+        lines += [f"**WARNING: resumed under other software: {'; '.join(run['mixed_stack'])}**", ""]
+    return lines
 
 
 def _failures(row: dict[str, Any]) -> str:

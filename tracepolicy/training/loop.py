@@ -25,6 +25,7 @@ from tracepolicy.errors import BadFileError, ConfigError, OutputExistsError
 from tracepolicy.io import atomic_write
 from tracepolicy.policy import PolicyConfig, TracePolicy
 from tracepolicy.policy.config import GRIPPER_FRAMES
+from tracepolicy.stack import software_stack
 from tracepolicy.training.checkpoint import (
     load_training_state,
     read_checkpoint_config,
@@ -302,6 +303,7 @@ def train(cfg: DictConfig, run_dir: str | os.PathLike) -> Path:
         "train": OmegaConf.to_container(cfg, resolve=True),
         "env": env_metadata(cfg, dataset),
         "instructions": vocabulary,
+        "stack": software_stack(),  # of the run that wrote the checkpoint (a resume may differ)
     }
     logger = MetricsLogger(cfg, run_dir, enabled=rank == 0)
     logger.truncate(start_step)
