@@ -405,8 +405,8 @@ def compare_runs(
 
 def stack_warnings(infos: dict[str, dict[str, Any]]) -> list[str]:
     """Arms trained or evaluated under other software than the first arm that records it, and arms
-    whose episodes ran under different software (shards, a resumed run): the same code and seed compute other numbers there
-    (tracepolicy.stack), so part of such a difference may be the stack's."""
+    whose episodes ran under different software (shards, a resumed run): the same code and seed
+    compute other numbers there (tracepolicy.stack), so part of such a difference may be the stack's."""
     out = []
     for key, what in (("training_stack", "trained"), ("stack", "evaluated")):
         known = [(label, a[key]) for label, a in infos.items() if a.get(key)]
